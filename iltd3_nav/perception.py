@@ -1,0 +1,224 @@
+"""Lidar scan abstraction: raw LaserScan ranges -> per-sector minima, plus goal features and normalisation.
+
+The paper feeds the policy P[i] = min(P_i) if below P_max else P_max for each of 36 direction sectors,
+plus the goal's distance and angle. The robot, the simulator and the dataset all call the functions here,
+so simulation and hardware share one code path.
+
+Conventions (REP 103, robot frame: x forward, y left, counter-clockwise positive):
+- A beam's bearing is ``angle_min + i * angle_increment + yaw_offset`` wrapped to [-pi, pi). Beams are binned
+  by bearing, never by index, so any beam count, field of view or (negative) increment works.
+- Sector k covers bearings [-pi + k*w, -pi + (k+1)*w) with w = 2pi/sectors, i.e. it is centred at
+  -pi + (k + 0.5) * w. Sector 0 starts straight behind the robot and the order runs counter-clockwise:
+  for 36 sectors, sector 17 is [-10 deg, 0) (front right) and sector 18 is [0, +10 deg) (front left).
+
+Range encodings (REP 117 plus what real drivers do):
+- +inf: no return, the way is free -> counts as ``max_range``.
+- -inf: too close to measure -> counts as ``range_min``.
+- NaN, negative values and finite values below ``range_min``: invalid, ignored.
+- 0.0: drivers disagree (Hokuyo: error, some: no return). ``zero_means`` picks; default "invalid".
+- finite values above ``range_max``: usually no return. ``above_max_means`` picks; default "no_return".
+
+A sector no beam points into (lidars with < 360 deg field of view) gets ``uncovered_value`` (default
+``max_range``: unseen is not an obstacle; the navigator separately refuses to reverse blind). A covered sector
+whose beams are all invalid gets ``invalid_value`` (default ``range_min``: conservative, as if an obstacle
+were as close as the sensor can see). Nothing ever returns NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+from typing import Literal
+
+import numpy as np
+
+DEFAULT_SECTORS = 36
+"""Number of direction sectors the paper abstracts a scan to."""
+
+ZeroMeaning = Literal["invalid", "no_return", "too_close"]
+AboveMaxMeaning = Literal["no_return", "invalid"]
+
+
+class ScanError(ValueError):
+    """A scan whose geometry (not its data) makes abstraction impossible: empty, zero increment, bad limits."""
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(angle) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def sector_centers(sectors: int = DEFAULT_SECTORS) -> np.ndarray:
+    """Bearing (rad) at the centre of each sector, in sector order."""
+    width = 2.0 * math.pi / sectors
+    return -math.pi + (np.arange(sectors) + 0.5) * width
+
+
+@lru_cache(maxsize=64)
+def _sector_layout(
+    beams: int, angle_min: float, angle_increment: float, yaw_offset: float, sectors: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Beam permutation that groups beams by sector, reduceat start offsets, and the covered sectors.
+
+    Cached: a lidar's geometry does not change between scans, so the simulator and the robot pay for the
+    binning once and each scan costs one gather plus one ``np.minimum.reduceat``.
+    """
+    bearings = wrap_angle(angle_min + np.arange(beams) * angle_increment + yaw_offset)
+    index = np.floor((bearings + math.pi) * (sectors / (2.0 * math.pi))).astype(np.int64)
+    index = np.clip(index, 0, sectors - 1)  # guards the float edge bearing == pi after wrapping
+    order = np.argsort(index, kind="stable")
+    covered, starts = np.unique(index[order], return_index=True)
+    for array in (order, starts, covered):
+        array.setflags(write=False)
+    return order, starts, covered
+
+
+def classify_ranges(
+    ranges: np.ndarray,
+    range_min: float,
+    range_max: float,
+    max_range: float,
+    *,
+    zero_means: ZeroMeaning = "invalid",
+    above_max_means: AboveMaxMeaning = "no_return",
+) -> np.ndarray:
+    """Map raw ranges to usable distances in [range_min, max_range], with +inf marking invalid beams.
+
+    Works on any shape. The navigator uses it to count usable beams; ``abstract_scan`` takes minima of it.
+    """
+    r = np.asarray(ranges, dtype=np.float64)
+    usable_max = min(max_range, range_max)
+    out = np.full(r.shape, np.inf)
+    with np.errstate(invalid="ignore"):
+        in_band = (r >= range_min) & (r <= range_max)
+        out[in_band] = np.minimum(r[in_band], usable_max)
+        out[r == np.inf] = max_range
+        out[r == -np.inf] = min(range_min, max_range)
+        if zero_means != "invalid":
+            zero = r == 0.0
+            out[zero] = max_range if zero_means == "no_return" else min(range_min, max_range)
+        if above_max_means == "no_return":
+            out[np.isfinite(r) & (r > range_max)] = max_range
+    return out
+
+
+def _check_geometry(beams: int, angle_min: float, angle_increment: float, range_min: float,
+                    range_max: float, max_range: float, sectors: int) -> None:
+    if beams == 0:
+        raise ScanError("scan has no beams")
+    if not (math.isfinite(angle_min) and math.isfinite(angle_increment)) or angle_increment == 0.0:
+        raise ScanError(f"bad scan angles: angle_min={angle_min}, angle_increment={angle_increment}")
+    if not (math.isfinite(range_min) and range_min >= 0.0 and range_max > range_min):
+        raise ScanError(f"bad scan limits: range_min={range_min}, range_max={range_max}")
+    if not (math.isfinite(max_range) and max_range > 0.0):
+        raise ScanError(f"bad max_range={max_range}")
+    if sectors < 1:
+        raise ScanError(f"sectors must be >= 1, got {sectors}")
+
+
+def abstract_scan(
+    ranges: np.ndarray,
+    angle_min: float,
+    angle_increment: float,
+    range_min: float,
+    range_max: float,
+    *,
+    sectors: int = DEFAULT_SECTORS,
+    max_range: float | None = None,
+    yaw_offset: float = 0.0,
+    zero_means: ZeroMeaning = "invalid",
+    above_max_means: AboveMaxMeaning = "no_return",
+    uncovered_value: float | None = None,
+    invalid_value: float | None = None,
+) -> np.ndarray:
+    """Minimum valid range per direction sector, capped at ``max_range`` (P_max; default ``range_max``).
+
+    ``ranges`` has shape ``(..., beams)``; the result has shape ``(..., sectors)`` (a leading batch axis
+    serves the simulator). See the module docstring for sector order and range encodings.
+    Raises ``ScanError`` when the scan's geometry is unusable.
+    """
+    r = np.asarray(ranges)
+    max_range = float(range_max if max_range is None else max_range)
+    range_min, range_max = float(range_min), float(range_max)
+    _check_geometry(r.shape[-1] if r.ndim else 0, float(angle_min), float(angle_increment),
+                    range_min, range_max, max_range, sectors)
+    uncovered = max_range if uncovered_value is None else float(uncovered_value)
+    invalid = min(range_min, max_range) if invalid_value is None else float(invalid_value)
+
+    order, starts, covered = _sector_layout(
+        r.shape[-1], float(angle_min), float(angle_increment), float(yaw_offset), sectors
+    )
+    distances = classify_ranges(
+        r, range_min, range_max, max_range, zero_means=zero_means, above_max_means=above_max_means
+    )
+    minima = np.minimum.reduceat(distances[..., order], starts, axis=-1)
+    minima[np.isinf(minima)] = invalid
+    out = np.full((*r.shape[:-1], sectors), uncovered, dtype=np.float64)
+    out[..., covered] = minima
+    return np.clip(out, 0.0, max_range)
+
+
+def goal_features(
+    robot_x: np.ndarray | float,
+    robot_y: np.ndarray | float,
+    robot_yaw: np.ndarray | float,
+    goal_x: np.ndarray | float,
+    goal_y: np.ndarray | float,
+) -> tuple[np.ndarray | float, np.ndarray | float]:
+    """Goal distance (m) and bearing in the robot frame (rad, wrapped to [-pi, pi)); broadcasts over arrays."""
+    dx = np.subtract(goal_x, robot_x)
+    dy = np.subtract(goal_y, robot_y)
+    distance = np.hypot(dx, dy)
+    angle = wrap_angle(np.arctan2(dy, dx) - robot_yaw)
+    if np.ndim(distance) == 0:
+        return float(distance), float(angle)
+    return distance, angle
+
+
+@dataclass(frozen=True)
+class ObservationSpec:
+    """How features become network inputs; the single place normalisation is defined.
+
+    Exported models record this (``asdict``) so the robot normalises exactly as training did.
+    Layout: ``[sector_0 / max_range, ..., sector_{S-1} / max_range,
+    min(goal_distance / goal_distance_scale, 1), goal_angle / pi]``, every entry in [-1, 1].
+    """
+
+    sectors: int = DEFAULT_SECTORS
+    max_range: float = 5.0
+    goal_distance_scale: float = 10.0
+
+    @property
+    def size(self) -> int:
+        return self.sectors + 2
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ObservationSpec:
+        return cls(**{k: data[k] for k in ("sectors", "max_range", "goal_distance_scale")})
+
+
+def normalize_observation(
+    sector_ranges: np.ndarray,
+    goal_distance: np.ndarray | float,
+    goal_angle: np.ndarray | float,
+    spec: ObservationSpec,
+) -> np.ndarray:
+    """Network input of shape ``(..., spec.size)`` (float32) from sector minima (m) and goal features."""
+    sectors = np.asarray(sector_ranges, dtype=np.float64)
+    if sectors.shape[-1] != spec.sectors:
+        raise ValueError(f"expected {spec.sectors} sectors, got {sectors.shape[-1]}")
+    batch = sectors.shape[:-1]
+    distance = np.clip(np.asarray(goal_distance, dtype=np.float64) / spec.goal_distance_scale, 0.0, 1.0)
+    angle = np.asarray(wrap_angle(goal_angle), dtype=np.float64) / math.pi
+    return np.concatenate(
+        [
+            np.clip(sectors / spec.max_range, 0.0, 1.0),
+            np.broadcast_to(distance, batch)[..., None],
+            np.broadcast_to(angle, batch)[..., None],
+        ],
+        axis=-1,
+    ).astype(np.float32)
