@@ -10,6 +10,7 @@ Conventions (REP 103, robot frame: x forward, y left, counter-clockwise positive
 - Sector k covers bearings [-pi + k*w, -pi + (k+1)*w) with w = 2pi/sectors, i.e. it is centred at
   -pi + (k + 0.5) * w. Sector 0 starts straight behind the robot and the order runs counter-clockwise:
   for 36 sectors, sector 17 is [-10 deg, 0) (front right) and sector 18 is [0, +10 deg) (front left).
+  A beam on a boundary (within ``BOUNDARY_TOLERANCE`` of it) belongs to the sector that starts there.
 
 Range encodings (REP 117 plus what real drivers do):
 - +inf: no return, the way is free -> counts as ``max_range``.
@@ -35,6 +36,9 @@ import numpy as np
 
 DEFAULT_SECTORS = 36
 """Number of direction sectors the paper abstracts a scan to."""
+
+BOUNDARY_TOLERANCE = 1e-6
+"""Bearings within this many sector widths of a sector boundary count as exactly on it."""
 
 ZeroMeaning = Literal["invalid", "no_return", "too_close"]
 AboveMaxMeaning = Literal["no_return", "invalid"]
@@ -64,9 +68,13 @@ def _sector_layout(
     Cached: a lidar's geometry does not change between scans, so the simulator and the robot pay for the
     binning once and each scan costs one gather plus one ``np.minimum.reduceat``.
     """
-    bearings = wrap_angle(angle_min + np.arange(beams) * angle_increment + yaw_offset)
-    index = np.floor((bearings + math.pi) * (sectors / (2.0 * math.pi))).astype(np.int64)
-    index = np.clip(index, 0, sectors - 1)  # guards the float edge bearing == pi after wrapping
+    bearings = angle_min + np.arange(beams) * angle_increment + yaw_offset
+    position = np.mod(bearings + math.pi, 2.0 * math.pi) * (sectors / (2.0 * math.pi))
+    # Beams exactly on a boundary (a 1-degree lidar has one every 10 degrees) must not flip sides with
+    # rounding noise: snap them onto the boundary, so they belong to the sector that starts there.
+    nearest = np.round(position)
+    position = np.where(np.abs(position - nearest) < BOUNDARY_TOLERANCE, nearest, position)
+    index = np.floor(position).astype(np.int64) % sectors
     order = np.argsort(index, kind="stable")
     covered, starts = np.unique(index[order], return_index=True)
     for array in (order, starts, covered):

@@ -1,0 +1,272 @@
+"""Perception: hand-computed sector cases, property tests over hostile scans, and every scan of three real lidars."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from iltd3_nav.perception import (
+    ObservationSpec,
+    ScanError,
+    abstract_scan,
+    classify_ranges,
+    goal_features,
+    normalize_observation,
+    sector_centers,
+    wrap_angle,
+)
+
+FULL_CIRCLE = 2 * math.pi
+
+
+def scan_with_obstacle(beams: int, bearing: float, distance: float, angle_min: float = -math.pi) -> np.ndarray:
+    """A 360-degree scan that sees nothing (+inf) except one beam at ``bearing``."""
+    ranges = np.full(beams, np.inf)
+    increment = FULL_CIRCLE / beams
+    index = round((wrap_angle(bearing - angle_min)) / increment) % beams
+    ranges[index] = distance
+    return ranges
+
+
+# --- hand-computed cases -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize(
+    ("bearing_deg", "sector"),
+    [(5.0, 18), (-5.0, 17), (95.0, 27), (-95.0, 8), (179.0, 35), (-179.0, 0)],
+)
+def test_obstacle_lands_in_the_sector_of_its_bearing(bearing_deg: float, sector: int) -> None:
+    ranges = scan_with_obstacle(1800, math.radians(bearing_deg), 1.25)
+    out = abstract_scan(ranges, -math.pi, FULL_CIRCLE / 1800, 0.1, 10.0, max_range=5.0)
+    assert out[sector] == pytest.approx(1.25)
+    assert np.all(np.delete(out, sector) == 5.0)
+
+
+def test_sector_centres_follow_the_documented_order() -> None:
+    centres = np.degrees(sector_centers(36))
+    assert centres[0] == pytest.approx(-175.0)
+    assert centres[18] == pytest.approx(5.0)
+    assert np.all(np.diff(centres) > 0)
+
+
+def test_bearing_binning_ignores_where_the_scan_starts() -> None:
+    """A driver starting at 0 rad (ranges 0..2pi) and one starting at -pi give the same sectors."""
+    beams = 720
+    rng = np.random.default_rng(1)
+    bearings = -math.pi + np.arange(beams) * FULL_CIRCLE / beams
+    ranges = rng.uniform(0.2, 6.0, beams)
+    from_minus_pi = abstract_scan(ranges, -math.pi, FULL_CIRCLE / beams, 0.1, 8.0, max_range=5.0)
+    shifted = np.roll(ranges, -beams // 2)  # the same world, scan starting at bearing 0
+    assert bearings[beams // 2] == pytest.approx(0.0)
+    from_zero = abstract_scan(shifted, 0.0, FULL_CIRCLE / beams, 0.1, 8.0, max_range=5.0)
+    np.testing.assert_allclose(from_zero, from_minus_pi)
+
+
+def test_wrap_around_at_pi_is_continuous() -> None:
+    """Beams just either side of +-pi fall into the last and the first sector."""
+    ranges = np.array([1.0, 2.0])
+    out = abstract_scan(ranges, math.pi - 0.01, 0.02, 0.1, 10.0, max_range=5.0)  # second beam at -pi + 0.01
+    assert out[35] == pytest.approx(1.0)
+    assert out[0] == pytest.approx(2.0)
+
+
+def test_yaw_offset_rotates_the_bearing() -> None:
+    """A lidar mounted 90 deg to the left sees the robot's front at its own -90 deg."""
+    ranges = scan_with_obstacle(360, math.radians(-85.0), 0.8)
+    out = abstract_scan(ranges, -math.pi, FULL_CIRCLE / 360, 0.05, 10.0, max_range=5.0, yaw_offset=math.pi / 2)
+    assert out[18] == pytest.approx(0.8)  # robot bearing +5 deg
+
+
+def test_reversed_increment_for_an_upside_down_mount() -> None:
+    """angle_min = +pi with a negative increment sweeps clockwise; bearings still decide the sector."""
+    beams = 360
+    ranges = np.full(beams, np.inf)
+    ranges[95] = 0.6  # bearing pi - 95 deg = +85 deg
+    out = abstract_scan(ranges, math.pi, -FULL_CIRCLE / beams, 0.05, 10.0, max_range=5.0)
+    assert out[26] == pytest.approx(0.6)  # [80, 90) deg
+    assert np.count_nonzero(out < 5.0) == 1
+
+
+def test_range_encodings_follow_rep117_and_the_chosen_defaults() -> None:
+    raw = np.array([np.inf, -np.inf, np.nan, 0.0, 12.0, 0.05, -1.0, 2.0])
+    got = classify_ranges(raw, range_min=0.1, range_max=10.0, max_range=5.0)
+    np.testing.assert_array_equal(got, [5.0, 0.1, np.inf, np.inf, 5.0, np.inf, np.inf, 2.0])
+    zero_free = classify_ranges(raw, 0.1, 10.0, 5.0, zero_means="no_return", above_max_means="invalid")
+    assert zero_free[3] == 5.0 and zero_free[4] == np.inf
+    assert classify_ranges(raw, 0.1, 10.0, 5.0, zero_means="too_close")[3] == 0.1
+
+
+def test_uncovered_and_all_invalid_sectors_get_their_documented_values() -> None:
+    beams = 100  # 100 beams over [-45, +45) deg: only sectors 13..22 are covered
+    ranges = np.full(beams, 3.0)
+    ranges[:12] = np.nan  # [-45, -34.2) deg: sector 13 ([-50, -40)) entirely invalid
+    out = abstract_scan(ranges, -math.pi / 4, (math.pi / 2) / beams, 0.1, 10.0, max_range=5.0)
+    covered = np.arange(13, 23)
+    assert out[13] == pytest.approx(0.1)  # invalid_value default: range_min (conservative)
+    np.testing.assert_allclose(out[covered[1:]], 3.0)
+    assert np.all(np.delete(out, covered) == 5.0)  # uncovered_value default: max_range
+    custom = abstract_scan(ranges, -math.pi / 4, (math.pi / 2) / beams, 0.1, 10.0, max_range=5.0,
+                           uncovered_value=0.0, invalid_value=2.5)
+    assert custom[13] == 2.5 and custom[0] == 0.0
+
+
+def test_max_range_defaults_to_range_max_and_caps() -> None:
+    ranges = np.full(360, 7.0)
+    assert np.all(abstract_scan(ranges, -math.pi, FULL_CIRCLE / 360, 0.1, 8.0) == 7.0)
+    assert np.all(abstract_scan(ranges, -math.pi, FULL_CIRCLE / 360, 0.1, 8.0, max_range=3.5) == 3.5)
+
+
+def test_batched_scans_match_single_scans() -> None:
+    rng = np.random.default_rng(7)
+    batch = rng.uniform(0.0, 12.0, (5, 1800))
+    batch[rng.random(batch.shape) < 0.1] = np.nan
+    together = abstract_scan(batch, -math.pi, FULL_CIRCLE / 1800, 0.1, 10.0, max_range=5.0)
+    one_by_one = [abstract_scan(row, -math.pi, FULL_CIRCLE / 1800, 0.1, 10.0, max_range=5.0) for row in batch]
+    np.testing.assert_array_equal(together, np.stack(one_by_one))
+
+
+@pytest.mark.parametrize(
+    "geometry",
+    [
+        dict(ranges=np.array([]), angle_increment=0.01),
+        dict(ranges=np.ones(10), angle_increment=0.0),
+        dict(ranges=np.ones(10), angle_increment=float("nan")),
+        dict(ranges=np.ones(10), angle_increment=0.01, range_max=0.0),
+    ],
+)
+def test_unusable_geometry_raises_a_scan_error(geometry: dict) -> None:
+    args = dict(angle_min=-1.0, range_min=0.1, range_max=10.0) | geometry
+    with pytest.raises(ScanError):
+        abstract_scan(args.pop("ranges"), **args)
+
+
+def test_goal_features_in_the_robot_frame() -> None:
+    distance, angle = goal_features(1.0, 1.0, math.pi / 2, 1.0, 3.0)
+    assert distance == pytest.approx(2.0) and angle == pytest.approx(0.0)
+    distance, angle = goal_features(0.0, 0.0, math.pi / 2, 1.0, 0.0)  # goal to the robot's right
+    assert angle == pytest.approx(-math.pi / 2)
+    _, behind = goal_features(0.0, 0.0, 0.0, -1.0, 0.0)
+    assert -math.pi <= behind < math.pi
+    distances, angles = goal_features(np.zeros(3), np.zeros(3), np.zeros(3), np.array([1.0, 0, -1]), [0, 1, 0])
+    np.testing.assert_allclose(distances, 1.0)
+    np.testing.assert_allclose(angles, [0.0, math.pi / 2, -math.pi])
+
+
+def test_normalised_observation_layout() -> None:
+    spec = ObservationSpec(sectors=36, max_range=5.0, goal_distance_scale=10.0)
+    obs = normalize_observation(np.full(36, 2.5), 20.0, -math.pi / 2, spec)
+    assert obs.shape == (spec.size,) and obs.dtype == np.float32
+    assert np.all(obs[:36] == 0.5) and obs[36] == 1.0 and obs[37] == pytest.approx(-0.5)
+    batch = normalize_observation(np.ones((4, 36)), np.arange(4.0), np.zeros(4), spec)
+    assert batch.shape == (4, 38)
+    assert ObservationSpec.from_dict(spec.to_dict()) == spec
+    with pytest.raises(ValueError, match="36 sectors"):
+        normalize_observation(np.ones(12), 1.0, 0.0, spec)
+
+
+# --- properties over hostile scans -------------------------------------------------------------------
+
+hostile_values = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True, width=32),
+    st.sampled_from([0.0, -0.0, np.inf, -np.inf, np.nan, -1.0]),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    ranges=hnp.arrays(np.float32, st.integers(1, 2000), elements=hostile_values),
+    angle_min=st.floats(-10.0, 10.0),
+    increment=st.floats(1e-4, 0.1) | st.floats(-0.1, -1e-4),
+    range_min=st.floats(0.0, 0.5),
+    span=st.floats(0.1, 50.0),
+    max_range=st.none() | st.floats(0.2, 30.0),
+    sectors=st.sampled_from([1, 8, 36, 72]),
+    yaw_offset=st.floats(-7.0, 7.0),
+)
+def test_output_is_always_finite_bounded_and_shaped(
+    ranges, angle_min, increment, range_min, span, max_range, sectors, yaw_offset
+) -> None:
+    range_max = range_min + span
+    out = abstract_scan(ranges, angle_min, increment, range_min, range_max, sectors=sectors,
+                        max_range=max_range, yaw_offset=yaw_offset)
+    cap = range_max if max_range is None else max_range
+    assert out.shape == (sectors,)
+    assert np.all(np.isfinite(out))
+    assert np.all((out >= 0.0) & (out <= cap))
+
+
+# --- every scan of three real lidars ----------------------------------------------------------------
+
+def reference_abstraction(ranges, angle_min, angle_increment, range_min, range_max, max_range, sectors=36):
+    """Brute force, beam by beam, straight from the documented rules (no shared code with the module)."""
+    width = 2 * math.pi / sectors
+    best: list[float | None] = [None] * sectors
+    covered = [False] * sectors
+    for i, r in enumerate(ranges):
+        position = math.fmod(angle_min + i * angle_increment + math.pi, 2 * math.pi) / width
+        position += sectors if position < 0 else 0
+        if abs(position - round(position)) < 1e-6:  # on a boundary: the sector starting there
+            position = round(position)
+        k = int(position) % sectors
+        covered[k] = True
+        r = float(r)
+        if r == math.inf or (math.isfinite(r) and r > range_max):
+            value = max_range
+        elif r == -math.inf:
+            value = range_min
+        elif math.isnan(r) or r < range_min or r == 0.0:
+            continue
+        else:
+            value = min(r, max_range)
+        best[k] = value if best[k] is None else min(best[k], value)
+    return np.array([
+        (b if b is not None else min(range_min, max_range)) if c else max_range for b, c in zip(best, covered)
+    ])
+
+
+REAL_SCANS = [
+    ("neato-lds-teleop/test-bag", 361),  # rosbag2 sqlite3, +inf for no return, angle_min -pi
+    ("neato-lds-teleop/derived-rosbag2-mcap/test-bag_mcap", 361),
+    ("barc-rplidar/intersection.bag", 360),  # ROS 1, 359 deg
+    ("barc-rplidar/derived-rosbag2-mcap/intersection_mcap", 360),
+    ("hokuyo-urg/laser_scan_matcher_demo.repaired.bag", 681),  # ROS 1 (2010), 239 deg, 0.0 invalid
+    ("hokuyo-urg/derived-rosbag2-mcap/laser_scan_matcher_demo_mcap", 681),
+    ("hokuyo-urg/derived-rosbag2-mcap/laser_scan_splitter_demo_mcap", 512),  # 180 deg
+]
+
+
+def read_laser_scans(path: Path) -> list:
+    """Every LaserScan in a bag (rosbag2 sqlite3/MCAP or ROS 1) via rosbags.
+
+    The 2010 Hokuyo bag's embedded definitions lack std_msgs/Header, so ROS 1 bags are decoded with the
+    Noetic type store rather than the bag's own definitions.
+    """
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag1 import Reader as Ros1Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    if path.suffix == ".bag":
+        store = get_typestore(Stores.ROS1_NOETIC)
+        with Ros1Reader(path) as reader:
+            conns = [c for c in reader.connections if c.msgtype == "sensor_msgs/msg/LaserScan"]
+            return [store.deserialize_ros1(raw, c.msgtype) for c, _, raw in reader.messages(connections=conns)]
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        conns = [c for c in reader.connections if c.topic == "/scan"]
+        return [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=conns)]
+
+
+@pytest.mark.parametrize(("relative", "beams"), REAL_SCANS, ids=[p for p, _ in REAL_SCANS])
+def test_real_recordings_abstract_like_the_reference(shared_data: Path, relative: str, beams: int) -> None:
+    scans = read_laser_scans(shared_data / "real-bags" / relative)
+    assert len(scans) > 50
+    for scan in scans:
+        assert len(scan.ranges) == beams
+        args = (scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max)
+        out = abstract_scan(*args, max_range=5.0)
+        assert np.all(np.isfinite(out)) and np.all((out >= 0.0) & (out <= 5.0))
+        np.testing.assert_allclose(out, reference_abstraction(*args, max_range=5.0), rtol=0, atol=1e-6)
