@@ -225,7 +225,7 @@ def reference_abstraction(ranges, angle_min, angle_increment, range_min, range_m
             value = min(r, max_range)
         best[k] = value if best[k] is None else min(best[k], value)
     return np.array([
-        (b if b is not None else min(range_min, max_range)) if c else max_range for b, c in zip(best, covered)
+        (b if b is not None else min(range_min, max_range)) if c else max_range for b, c in zip(best, covered, strict=True)
     ])
 
 
