@@ -224,8 +224,9 @@ def reference_abstraction(ranges, angle_min, angle_increment, range_min, range_m
         else:
             value = min(r, max_range)
         best[k] = value if best[k] is None else min(best[k], value)
+    invalid, uncovered = min(range_min, max_range), max_range
     return np.array([
-        (b if b is not None else min(range_min, max_range)) if c else max_range for b, c in zip(best, covered, strict=True)
+        (invalid if b is None else b) if c else uncovered for b, c in zip(best, covered, strict=True)
     ])
 
 
