@@ -1,0 +1,376 @@
+"""rosbag2-layout bags, ROS-free: a crash-safe MCAP writer and a lenient MCAP reader for damaged files.
+
+A bag is what ``ros2 bag record -s mcap`` on Jazzy writes: a directory ``NAME/`` with ``metadata.yaml``
+(rosbag2 version 9, ``ros_distro: jazzy``) and ``NAME_0.mcap``, ``NAME_1.mcap`` ... (one per split). Each
+MCAP file has the ``ros2`` profile, ``ros2msg`` schemas, ``cdr`` channels whose metadata holds the
+publishers' offered QoS and the topic type hash, and zstd-compressed (or plain) chunks. Messages are written
+as the serialized bytes received: this module never deserialises.
+
+Crash safety: the open chunk is closed and flushed to the OS at least every ``flush_period`` seconds, so a
+SIGKILL loses at most that much data; ``read_mcap`` then reads every complete chunk of the footer-less file.
+A failed write (disk full, file size limit, vanished directory) raises ``BagError`` once and stops the
+writer; what was flushed before stays readable.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+ROS_DISTRO = "jazzy"
+ROSBAG2_VERSION = 9
+COMPRESSIONS = {"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}
+INFINITE_NS = 2**63 - 1
+"""rmw's "infinite" duration (deadline, lifespan, lease), which rosbag2 writes as 9223372036 s 854775807 ns."""
+
+
+class BagError(RuntimeError):
+    """A bag that cannot be written or read; the message names the file and says what went wrong."""
+
+
+def qos_profile(
+    *,
+    reliability: str = "reliable",
+    durability: str = "volatile",
+    history: str = "keep_last",
+    depth: int = 10,
+    deadline_ns: int = INFINITE_NS,
+    lifespan_ns: int = INFINITE_NS,
+    liveliness: str = "automatic",
+    liveliness_lease_duration_ns: int = INFINITE_NS,
+    avoid_ros_namespace_conventions: bool = False,
+) -> dict:
+    """One offered QoS profile in the rosbag2 v9 layout (enum names lower case, durations as sec/nsec)."""
+
+    def duration(ns: int) -> dict:
+        return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+    return {
+        "history": history,
+        "depth": depth,
+        "reliability": reliability,
+        "durability": durability,
+        "deadline": duration(deadline_ns),
+        "lifespan": duration(lifespan_ns),
+        "liveliness": liveliness,
+        "liveliness_lease_duration": duration(liveliness_lease_duration_ns),
+        "avoid_ros_namespace_conventions": avoid_ros_namespace_conventions,
+    }
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """A recorded topic: name, ROS type (``pkg/msg/Type``), offered QoS of its publishers and type hash.
+
+    ``schema`` is the ros2msg definition text (with dependencies, rosbag2's ``MSG:`` separators); when
+    None it is generated from rosbags' Jazzy type store, and left empty for types that store lacks.
+    """
+
+    name: str
+    type: str
+    offered_qos: tuple[dict, ...] = ()
+    type_hash: str = ""
+    schema: str | None = None
+
+
+def _schema_and_hash(type_name: str) -> tuple[str, str]:
+    """ros2msg definition and RIHS01 hash of a standard type; empty strings for unknown types."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    try:
+        return store.generate_msgdef(type_name, ros_version=2)[0], store.hash_rihs01(type_name)
+    except Exception:  # rosbags raises several types for unknown names; a custom type just has no schema
+        return "", ""
+
+
+@dataclass
+class _Topic:
+    info: TopicInfo
+    schema: str
+    type_hash: str
+    count: int = 0  # messages in the whole bag
+    file_channel: int = 0  # channel id in the currently open file
+
+
+@dataclass
+class _FileStats:
+    path: str
+    start_ns: int | None = None
+    end_ns: int = 0
+    count: int = 0
+
+
+class BagWriter:
+    """Writes one rosbag2 MCAP bag directory; see the module docstring for layout and crash behaviour.
+
+    ``max_bag_size`` (bytes) and ``max_bag_duration`` (seconds of message time) start a new file when
+    exceeded (0 = never), like ``ros2 bag record -b/-d``. Use as a context manager or call ``close()``.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        compression: str = "zstd",
+        chunk_size: int = 1024 * 1024,
+        flush_period: float = 0.5,
+        max_bag_size: int = 0,
+        max_bag_duration: float = 0.0,
+    ) -> None:
+        if compression not in COMPRESSIONS:
+            raise BagError(f"unknown compression {compression!r}; choose one of {sorted(COMPRESSIONS)}")
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f"{self.path} already exists; a bag is never overwritten: choose another output")
+        try:
+            self.path.mkdir(parents=True)
+        except OSError as err:
+            raise BagError(f"cannot create bag directory {self.path}: {err.strerror or err}") from err
+        self.compression = compression
+        self.chunk_size = chunk_size
+        self.flush_period = flush_period
+        self.max_bag_size = max_bag_size
+        self.max_bag_duration_ns = int(max_bag_duration * 1e9)
+        self._topics: list[_Topic] = []
+        self._files: list[_FileStats] = []
+        self._stream: io.BufferedWriter | None = None
+        self._mcap: Writer | None = None
+        self._last_flush = time.monotonic()
+        self.failed: str | None = None
+        self.closed = False
+        self._guard(self._open_file)
+
+    # -- public API -------------------------------------------------------------------------------
+
+    @property
+    def files(self) -> list[Path]:
+        return [self.path / f.path for f in self._files]
+
+    @property
+    def message_count(self) -> int:
+        return sum(t.count for t in self._topics)
+
+    def add_topic(self, info: TopicInfo) -> int:
+        """Register a topic (any time, also mid-recording); returns the id ``write`` takes."""
+        schema, type_hash = (info.schema, info.type_hash) if info.schema is not None else ("", "")
+        if info.schema is None:
+            schema, type_hash = _schema_and_hash(info.type)
+        topic = _Topic(info, schema, info.type_hash or type_hash)
+        self._topics.append(topic)
+        self._guard(self._register, topic)
+        return len(self._topics) - 1
+
+    def write(self, topic_id: int, log_time_ns: int, data: bytes | memoryview) -> None:
+        """Append one serialized message received at ``log_time_ns``; may split and flush."""
+        if self.failed or self.closed:
+            raise BagError(f"bag {self.path} is not recording ({self.failed or 'closed'})")
+        self._guard(self._write, self._topics[topic_id], int(log_time_ns), bytes(data))
+
+    def flush(self) -> None:
+        """Close the open chunk and hand everything to the OS: what a SIGKILL after this cannot lose."""
+        self._guard(self._flush)
+
+    def close(self) -> None:
+        """Finish the open file (summary, index, footer) and write the final metadata.yaml. Idempotent."""
+        if self.closed:
+            return
+        self.closed = True
+        if self.failed:
+            self._abandon_file()
+            return
+        self._guard(self._finish_file)
+        self._guard(self._write_metadata)
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- internals --------------------------------------------------------------------------------
+
+    def _guard(self, function, *args) -> None:
+        """Run a step that touches the disk; turn an OS error into one BagError and stop the writer."""
+        try:
+            function(*args)
+        except OSError as err:
+            file = self._files[-1].path if self._files else self.path
+            self.failed = f"cannot write {self.path / file if self._files else file}: {err.strerror or err}"
+            self._abandon_file()
+            raise BagError(f"{self.failed}; recording stopped, the data written before stays readable") from err
+
+    def _open_file(self) -> None:
+        name = f"{self.path.name}_{len(self._files)}.mcap"
+        self._stream = open(self.path / name, "xb")  # noqa: SIM115 - lives until the split or close
+        self._mcap = Writer(self._stream, chunk_size=self.chunk_size,
+                            compression=COMPRESSIONS[self.compression])
+        self._mcap.start(profile="ros2", library="iltd3_nav.bagio (mcap-python)")
+        self._files.append(_FileStats(name))
+        for topic in self._topics:
+            self._register(topic)
+        self._write_metadata()
+
+    def _register(self, topic: _Topic) -> None:
+        assert self._mcap is not None
+        schema_id = self._mcap.register_schema(topic.info.type, "ros2msg", topic.schema.encode())
+        qos = yaml.safe_dump(list(topic.info.offered_qos), sort_keys=False) if topic.info.offered_qos else ""
+        metadata = {"offered_qos_profiles": qos, "topic_type_hash": topic.type_hash}
+        topic.file_channel = self._mcap.register_channel(topic.info.name, "cdr", schema_id, metadata)
+
+    def _write(self, topic: _Topic, log_time: int, data: bytes) -> None:
+        current = self._files[-1]
+        too_big = self.max_bag_size and current.count and self._stream.tell() >= self.max_bag_size
+        too_long = (self.max_bag_duration_ns and current.start_ns is not None
+                    and log_time - current.start_ns >= self.max_bag_duration_ns)
+        if too_big or too_long:
+            self._finish_file()
+            self._open_file()
+            current = self._files[-1]
+        assert self._mcap is not None
+        self._mcap.add_message(topic.file_channel, log_time=log_time, data=data, publish_time=log_time,
+                               sequence=topic.count)
+        topic.count += 1
+        current.count += 1
+        current.start_ns = log_time if current.start_ns is None else min(current.start_ns, log_time)
+        current.end_ns = max(current.end_ns, log_time)
+        if time.monotonic() - self._last_flush >= self.flush_period:
+            self._flush()
+
+    def _flush(self) -> None:
+        assert self._mcap is not None and self._stream is not None
+        # mcap 1.6's Writer closes chunks only by size; its private finaliser is the one way to bound the
+        # data a crash can lose by time (mcap is pinned in requirements.txt; test_bagio checks this works).
+        self._mcap._Writer__finalize_chunk()  # type: ignore[attr-defined]
+        self._stream.flush()
+        self._last_flush = time.monotonic()
+
+    def _finish_file(self) -> None:
+        assert self._mcap is not None and self._stream is not None
+        self._mcap.finish()
+        self._stream.close()
+        self._mcap = self._stream = None
+
+    def _abandon_file(self) -> None:
+        """After a write error: release the file without writing more (the reader recovers its chunks)."""
+        if self._stream is not None:
+            # the buffered tail cannot be written either; what is already on disk stays readable
+            with contextlib.suppress(OSError):
+                self._stream.close()
+        self._mcap = self._stream = None
+
+    def _write_metadata(self) -> None:
+        """metadata.yaml as rosbag2 v9 writes it; rewritten at each split and at close (atomic replace)."""
+        starts = [f.start_ns for f in self._files if f.start_ns is not None]
+        start = min(starts) if starts else 0
+        end = max((f.end_ns for f in self._files), default=0)
+        info = {
+            "version": ROSBAG2_VERSION,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": end - start if starts else 0},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": self.message_count,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": t.info.name,
+                        "type": t.info.type,
+                        "serialization_format": "cdr",
+                        "offered_qos_profiles": list(t.info.offered_qos),
+                        "type_description_hash": t.type_hash,
+                    },
+                    "message_count": t.count,
+                }
+                for t in self._topics
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [f.path for f in self._files],
+            "files": [
+                {
+                    "path": f.path,
+                    "starting_time": {"nanoseconds_since_epoch": f.start_ns or 0},
+                    "duration": {"nanoseconds": f.end_ns - f.start_ns if f.start_ns is not None else 0},
+                    "message_count": f.count,
+                }
+                for f in self._files
+            ],
+            "custom_data": {},
+            "ros_distro": ROS_DISTRO,
+        }
+        tmp = self.path / ".metadata.yaml.tmp"
+        tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
+        os.replace(tmp, self.path / "metadata.yaml")
+
+
+# -- reading ----------------------------------------------------------------------------------------
+
+
+@dataclass
+class McapContents:
+    """Everything readable from one MCAP file, in file order; ``problem`` says why reading stopped early."""
+
+    path: Path
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    messages: list[Message] = field(default_factory=list)
+    profile: str = ""
+    problem: str | None = None
+
+
+def read_mcap(path: str | os.PathLike) -> McapContents:
+    """Read an MCAP file front to back without needing its summary, validating chunk CRCs.
+
+    A file that is not MCAP at all (empty, wrong magic, no header) raises ``BagError``. A damaged one
+    (truncated, no footer, CRC mismatch, bad lengths) returns what precedes the damage with ``problem`` set,
+    so a recording killed mid-write still yields every flushed chunk. Never reads past the file's size.
+    """
+    path = Path(path)
+    contents = McapContents(path)
+    try:
+        size = path.stat().st_size
+        stream = path.open("rb")
+    except OSError as err:
+        raise BagError(f"cannot open {path}: {err.strerror or err}") from err
+    with stream:
+        head = stream.read(9)
+        if len(head) < 9 or head[:8] != b"\x89MCAP0\r\n" or head[8] != 0x01:
+            what = "empty" if not head else "no MCAP header" if head[:8] == b"\x89MCAP0\r\n" else "not MCAP"
+            raise BagError(f"{path} is not a readable MCAP file ({what})")
+        stream.seek(0)
+        reader = StreamReader(stream, validate_crcs=True, record_size_limit=size)
+        try:
+            for record in reader.records:
+                if isinstance(record, Message):
+                    contents.messages.append(record)
+                elif isinstance(record, Schema):
+                    contents.schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    contents.channels[record.id] = record
+                elif type(record).__name__ == "Header":
+                    contents.profile = record.profile
+        except Exception as err:  # any decoding failure of damaged bytes (mcap, zstd, struct) is damage
+            detail = "the file ends early (no footer: a killed writer?)" if type(err).__name__ == "EndOfFile" \
+                else str(err) or type(err).__name__
+            contents.problem = f"damaged after {len(contents.messages)} readable messages: {detail}"
+    return contents
+
+
+def iter_topic_messages(contents: McapContents, topics: set[str] | None = None
+                        ) -> Iterator[tuple[Channel, Schema | None, Message]]:
+    """Messages of ``contents`` (optionally only ``topics``) with their channel and schema."""
+    for message in contents.messages:
+        channel = contents.channels.get(message.channel_id)
+        if channel is None or (topics is not None and channel.topic not in topics):
+            continue
+        yield channel, contents.schemas.get(channel.schema_id), message

@@ -1,0 +1,175 @@
+"""bagio: rosbag2 v9 MCAP layout, splits, never-overwrite, crash and disk-full behaviour, lenient reading."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from iltd3_nav.bagio import BagError, BagWriter, TopicInfo, qos_profile, read_mcap
+
+STORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def string_cdr(text: str) -> bytes:
+    return bytes(STORE.serialize_cdr(STORE.types["std_msgs/msg/String"](data=text), "std_msgs/msg/String"))
+
+
+def write_strings(path: Path, count: int, **kwargs) -> list[bytes]:
+    payloads = [string_cdr(f"message {i}") for i in range(count)]
+    with BagWriter(path, **kwargs) as writer:
+        topic = writer.add_topic(TopicInfo("/chat", "std_msgs/msg/String",
+                                           (qos_profile(reliability="best_effort"),)))
+        for i, payload in enumerate(payloads):
+            writer.write(topic, 1_000_000_000 + i * 10_000_000, payload)
+    return payloads
+
+
+@pytest.mark.parametrize("compression", ["zstd", "none"])
+def test_round_trip_is_a_jazzy_rosbag2_v9_bag(tmp_path: Path, compression: str) -> None:
+    bag = tmp_path / "demo"
+    payloads = write_strings(bag, 50, compression=compression)
+
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["storage_identifier"] == "mcap" and info["ros_distro"] == "jazzy"
+    assert info["relative_file_paths"] == ["demo_0.mcap"] and info["message_count"] == 50
+    topic = info["topics_with_message_count"][0]
+    assert topic["message_count"] == 50
+    assert topic["topic_metadata"]["offered_qos_profiles"][0]["reliability"] == "best_effort"
+    assert topic["topic_metadata"]["type_description_hash"] == STORE.hash_rihs01("std_msgs/msg/String")
+
+    with AnyReader([bag]) as reader:
+        got = [bytes(data) for _, _, data in reader.messages()]
+        assert reader.connections[0].ext.offered_qos_profiles[0].depth == 10
+    assert got == payloads
+
+    with (bag / "demo_0.mcap").open("rb") as stream:
+        mcap = make_reader(stream)
+        assert mcap.get_header().profile == "ros2"
+        summary = mcap.get_summary()
+        channel = next(iter(summary.channels.values()))
+        assert channel.message_encoding == "cdr" and "topic_type_hash" in channel.metadata
+        assert yaml.safe_load(channel.metadata["offered_qos_profiles"])[0]["reliability"] == "best_effort"
+        schema = next(iter(summary.schemas.values()))
+        assert schema.encoding == "ros2msg" and schema.data == b"string data\n"
+        chunks = summary.chunk_indexes
+        assert chunks and {c.compression for c in chunks} == {"" if compression == "none" else "zstd"}
+        assert [m.data for _, _, m in mcap.iter_messages()] == payloads
+
+
+def test_split_by_size_and_duration(tmp_path: Path) -> None:
+    by_size = write_strings(tmp_path / "size", 200, chunk_size=300, max_bag_size=1500)
+    files = sorted((tmp_path / "size").glob("*.mcap"))
+    assert len(files) > 2
+    with AnyReader([tmp_path / "size"]) as reader:
+        assert [bytes(d) for _, _, d in reader.messages()] == by_size
+    write_strings(tmp_path / "time", 200, max_bag_duration=0.5)  # 2 s of messages at 100 Hz
+    assert len(list((tmp_path / "time").glob("*.mcap"))) == 4
+
+
+def test_never_overwrites_and_reports_unwritable_output(tmp_path: Path) -> None:
+    write_strings(tmp_path / "bag", 1)
+    with pytest.raises(BagError, match="already exists"):
+        BagWriter(tmp_path / "bag")
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(BagError, match="cannot create bag directory"):
+        BagWriter(tmp_path / "file" / "bag")
+    with pytest.raises(BagError, match="unknown compression"):
+        BagWriter(tmp_path / "other", compression="lz5")
+
+
+WRITE_UNTIL_FULL = """
+import resource, signal, sys
+from iltd3_nav.bagio import BagError, BagWriter, TopicInfo
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)       # writes past the limit fail with EFBIG, like ENOSPC
+resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+writer = BagWriter(sys.argv[1], compression="none", chunk_size=20_000, flush_period=0.0)
+topic = writer.add_topic(TopicInfo("/blob", "std_msgs/msg/String"))
+for i in range(1000):
+    try:
+        writer.write(topic, i * 1000, bytes(1000))
+    except BagError as err:
+        print("ERROR", err, flush=True)
+        writer.close()
+        sys.exit(3)
+"""
+
+
+def test_disk_full_gives_a_clear_error_and_keeps_written_data(tmp_path: Path) -> None:
+    bag = tmp_path / "full"
+    run = subprocess.run([sys.executable, "-c", WRITE_UNTIL_FULL, str(bag)], capture_output=True, text=True,
+                         timeout=60, cwd=Path(__file__).resolve().parents[1])
+    assert run.returncode == 3, run.stderr
+    assert "full_0.mcap" in run.stdout and "recording stopped" in run.stdout
+    contents = read_mcap(bag / "full_0.mcap")
+    assert contents.problem is not None and len(contents.messages) > 100
+    assert all(m.data == bytes(1000) for m in contents.messages)
+
+
+def test_unflushed_tail_is_bounded_by_flush_and_recovered_without_footer(tmp_path: Path) -> None:
+    """A writer that dies after flush() leaves a footer-less file; every flushed message is readable."""
+    bag = tmp_path / "killed"
+    writer = BagWriter(bag, flush_period=3600.0)
+    topic = writer.add_topic(TopicInfo("/chat", "std_msgs/msg/String"))
+    for i in range(30):
+        writer.write(topic, i, string_cdr(str(i)))
+    writer.flush()
+    writer.write(topic, 99, string_cdr("lost"))  # still in the open chunk: a crash loses it
+    snapshot = tmp_path / "snapshot.mcap"
+    snapshot.write_bytes((bag / "killed_0.mcap").read_bytes())
+    writer.close()
+    contents = read_mcap(snapshot)
+    assert len(contents.messages) == 30 and "ends early" in contents.problem
+    assert contents.channels[1].topic == "/chat"
+
+
+def conformance_expected_messages(json_path: Path) -> list[list[int]]:
+    records = json.loads(json_path.read_text())["records"]
+    return [[int(b) for b in dict(r["fields"])["data"]] for r in records if r["type"] == "Message"]
+
+
+def test_reads_every_conformance_file_as_specified(shared_data: Path) -> None:
+    files = sorted((shared_data / "mcap-conformance" / "selected").glob("*.mcap"))
+    assert files
+    for path in files:
+        contents = read_mcap(path)
+        assert contents.problem is None, path
+        assert [list(m.data) for m in contents.messages] == conformance_expected_messages(
+            path.with_suffix(".json")), path
+
+
+@pytest.mark.parametrize("name,readable", [
+    ("empty", None), ("magic_only", None), ("bad_leading_magic", None), ("no_end_magic", 10),
+    ("no_footer_no_end_magic", 10), ("truncated_mid_chunk", 0), ("chunk_crc_mismatch", 0),
+    ("chunk_length_overflows_file", 0),
+])
+def test_damaged_files_fail_clearly_or_yield_their_readable_part(shared_data: Path, name: str,
+                                                                readable: int | None) -> None:
+    path = shared_data / "mcap-conformance" / "derived-broken" / f"{name}.mcap"
+    if readable is None:
+        with pytest.raises(BagError, match=f"{name}.mcap is not a readable MCAP file"):
+            read_mcap(path)
+        return
+    contents = read_mcap(path)
+    assert contents.problem and len(contents.messages) == readable
+
+
+def test_failed_writer_refuses_further_writes(tmp_path: Path) -> None:
+    writer = BagWriter(tmp_path / "bag", flush_period=0.0)
+    topic = writer.add_topic(TopicInfo("/chat", "std_msgs/msg/String"))
+    writer.write(topic, 0, string_cdr("kept"))
+    os.close(writer._stream.fileno())  # the file descriptor goes away under the writer (like a yanked disk)
+    with pytest.raises(BagError, match="recording stopped"):
+        writer.write(topic, 1, string_cdr("fails"))
+    with pytest.raises(BagError, match="not recording"):
+        writer.write(topic, 2, string_cdr("refused"))
+    writer.close()
+    assert [m.data for m in read_mcap(tmp_path / "bag" / "bag_0.mcap").messages] == [string_cdr("kept")]
