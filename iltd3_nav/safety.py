@@ -1,0 +1,301 @@
+"""What stands between the policy and the motors: input watchdog, goal state machine, command limits, e-stop.
+
+ROS-free so every rule is unit-testable; the navigator node (``iltd3_nav.nodes.navigator``) only feeds it
+messages and publishes what it decides. Rules (Nav2's velocity smoother and collision monitor are the bar):
+
+- Every output is finite and inside the limits, whatever the policy or the inputs do.
+- Stale scan or odometry (older than ``stale_timeout``), a scan with bad geometry or no usable beams,
+  a non-finite pose, a policy that raises or returns NaN: command zero and say why in the state.
+  The state is recomputed on every decision, so the node recovers by itself when good input returns.
+- Emergency stop: a valid beam inside the corridor the robot would sweep in its direction of travel
+  (``stop_distance`` long, ``2 * stop_half_width`` wide, measured from the lidar) stops linear motion in that
+  direction; turning in place stays allowed. Reversing needs usable beams behind the robot: a lidar that does
+  not see backwards never reverses blind.
+- Optional acceleration limits smooth the policy's commands; stops (faults, e-stop, goal reached, cancel) are
+  applied at once, because a smoothed stop is a late stop.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from functools import lru_cache
+
+import numpy as np
+
+from iltd3_nav.perception import AboveMaxMeaning, ZeroMeaning, classify_ranges
+from iltd3_nav.sim.robot import ActionLimits
+
+REAR_HALF_ANGLE = math.radians(30.0)
+"""Beams within this angle of straight back count as seeing behind the robot (needed to reverse)."""
+
+
+class State(StrEnum):
+    """Navigator states, as published on the status topic."""
+
+    IDLE = "idle"
+    NAVIGATING = "navigating"
+    REACHED = "reached"
+    BLOCKED = "blocked"
+    STALE_INPUT = "stale-input"
+    ERROR = "error"
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Safety and goal parameters (the node maps its ROS parameters onto these; units SI)."""
+
+    limits: ActionLimits = field(default_factory=ActionLimits)
+    stale_timeout: float = 0.5
+    goal_tolerance: float = 0.3
+    stop_distance: float = 0.25
+    stop_half_width: float = 0.15
+    max_linear_accel: float = 0.0  # m/s^2; 0 disables limiting
+    max_angular_accel: float = 0.0  # rad/s^2; 0 disables limiting
+
+    def __post_init__(self) -> None:
+        positive = {"stale_timeout": self.stale_timeout, "goal_tolerance": self.goal_tolerance}
+        non_negative = {"stop_distance": self.stop_distance, "stop_half_width": self.stop_half_width,
+                        "max_linear_accel": self.max_linear_accel, "max_angular_accel": self.max_angular_accel}
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be a positive number, got {value}")
+        for name, value in non_negative.items():
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be a number >= 0, got {value}")
+
+
+def clamp_limits(model: ActionLimits, max_linear: float, max_angular: float) -> ActionLimits:
+    """The model's limits narrowed by the user's maxima (0 keeps the model's); never widened.
+
+    Raises ValueError when the result is empty (e.g. a model whose v_min is above the user's v_max).
+    """
+    v_cap = model.v_max if max_linear <= 0.0 else min(model.v_max, max_linear)
+    w_cap = model.w_max if max_angular <= 0.0 else min(model.w_max, max_angular)
+    return ActionLimits(v_min=max(model.v_min, -v_cap), v_max=v_cap, w_max=w_cap)
+
+
+@dataclass(frozen=True)
+class ScanReport:
+    """What the safety layer needs from one scan; ``problem`` is set when the scan must not be used."""
+
+    usable: int
+    ahead: float  # m to the nearest valid return inside the forward corridor (inf: none)
+    behind: float  # same, backwards
+    sees_behind: bool
+    problem: str | None = None
+
+
+@lru_cache(maxsize=16)
+def _beam_directions(beams: int, angle_min: float, angle_increment: float,
+                     yaw_offset: float) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of each beam's bearing in the robot frame; cached because a lidar's geometry is fixed."""
+    bearings = angle_min + np.arange(beams) * angle_increment + yaw_offset
+    cos, sin = np.cos(bearings), np.sin(bearings)
+    cos.setflags(write=False)
+    sin.setflags(write=False)
+    return cos, sin
+
+
+def inspect_scan(
+    ranges: np.ndarray,
+    angle_min: float,
+    angle_increment: float,
+    range_min: float,
+    range_max: float,
+    *,
+    stop_half_width: float,
+    yaw_offset: float = 0.0,
+    zero_means: ZeroMeaning = "invalid",
+    above_max_means: AboveMaxMeaning = "no_return",
+) -> ScanReport:
+    """Usable beam count and the nearest valid return in the forward and backward corridors.
+
+    Range encodings follow ``perception.classify_ranges`` (so -inf, "too close", counts as an obstacle at
+    ``range_min``); a scan whose geometry or data the policy cannot use gets ``problem`` set.
+    """
+    r = np.asarray(ranges, dtype=np.float64).reshape(-1)
+    values = (angle_min, angle_increment, range_min, range_max, yaw_offset)
+    if not all(math.isfinite(v) for v in values[:3] + values[4:]) or angle_increment == 0.0:
+        problem = f"bad scan angles (angle_min={angle_min}, angle_increment={angle_increment})"
+    elif not (range_min >= 0.0 and range_max > range_min):
+        problem = f"bad scan limits (range_min={range_min}, range_max={range_max})"
+    elif r.size == 0:
+        problem = "scan has no beams"
+    else:
+        problem = None
+    if problem is not None:
+        return ScanReport(0, 0.0, 0.0, False, problem)
+
+    distances = classify_ranges(r, range_min, range_max, min(range_max, 1e9),
+                                zero_means=zero_means, above_max_means=above_max_means)
+    usable = np.isfinite(distances)
+    count = int(np.count_nonzero(usable))
+    if count == 0:
+        return ScanReport(0, 0.0, 0.0, False, "scan has no usable beams")
+    cos, sin = _beam_directions(r.size, float(angle_min), float(angle_increment), float(yaw_offset))
+    d = distances[usable]
+    x, y = d * cos[usable], d * sin[usable]
+    in_lane = np.abs(y) <= stop_half_width
+    ahead, behind = x[in_lane & (x > 0.0)], -x[in_lane & (x < 0.0)]
+    return ScanReport(
+        usable=count,
+        ahead=float(ahead.min()) if ahead.size else math.inf,
+        behind=float(behind.min()) if behind.size else math.inf,
+        sees_behind=bool(np.any(cos[usable] <= -math.cos(REAR_HALF_ANGLE))),
+    )
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One command and the state behind it. ``changed`` is true when state or detail differ from the last
+    decision, so the node logs once per change, not per message."""
+
+    v: float
+    w: float
+    state: State
+    detail: str
+    distance: float | None
+    changed: bool
+
+    @property
+    def active(self) -> bool:
+        """A goal is being pursued: commands go out on every decision (zeros included while faulted)."""
+        return self.state not in (State.IDLE, State.REACHED)
+
+
+Proposal = Callable[[tuple[float, float, float], tuple[float, float]], tuple[float, float]]
+"""The policy: (pose (x, y, yaw), goal (x, y)) -> (v, w) in SI units."""
+
+
+class Supervisor:
+    """Goal state machine and command filter. Feed it odometry and scans; ask it for decisions.
+
+    Times are seconds on one clock (the node's, which is /clock under ``use_sim_time``).
+    """
+
+    def __init__(self, config: SafetyConfig) -> None:
+        self.config = config
+        self.goal: tuple[float, float] | None = None
+        self._reached = False
+        self._pose: tuple[float, float, float] | None = None
+        self._odom_time = -math.inf
+        self._odom_problem: str | None = None
+        self._scan_time = -math.inf
+        self._last: tuple[State, str] = (State.IDLE, "no goal")
+        self._command = (0.0, 0.0, -math.inf)  # v, w, time of the last command sent
+
+    # --- inputs -------------------------------------------------------------------------------------
+    def set_goal(self, x: float, y: float) -> None:
+        """Start (or restart) navigating to (x, y) in the odometry frame."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"goal must be finite, got ({x}, {y})")
+        self.goal = (float(x), float(y))
+        self._reached = False
+
+    def cancel(self) -> None:
+        self.goal = None
+        self._reached = False
+
+    def on_odometry(self, now: float, x: float, y: float, yaw: float) -> None:
+        """Latest pose; a non-finite one is a fault until a finite one arrives."""
+        if all(math.isfinite(v) for v in (x, y, yaw)):
+            self._pose, self._odom_time, self._odom_problem = (x, y, yaw), now, None
+        else:
+            self._odom_problem = "odometry pose is not finite"
+
+    def on_scan(self, now: float) -> None:
+        """A scan arrived (good or bad: its content is judged in ``decide``)."""
+        self._scan_time = now
+
+    # --- outputs ------------------------------------------------------------------------------------
+    @property
+    def distance(self) -> float | None:
+        """Distance (m) from the latest pose to the goal, or None without both."""
+        if self.goal is None or self._pose is None:
+            return None
+        return math.hypot(self.goal[0] - self._pose[0], self.goal[1] - self._pose[1])
+
+    def decide(self, now: float, scan: ScanReport, propose: Proposal) -> Decision:
+        """The command for this control step: checks inputs, asks the policy only when all is well."""
+        fault = self._precheck(now) or self._scan_fault(scan)
+        if fault is not None:
+            return self._stop(now, *fault)
+        if self.distance <= self.config.goal_tolerance:
+            self._reached = True
+            return self._stop(now, State.REACHED, "goal reached")
+        try:
+            v, w = (float(c) for c in propose(self._pose, self.goal))
+        except Exception as error:  # a policy failure must stop the robot, never kill the node
+            return self._stop(now, State.ERROR, f"policy failed: {type(error).__name__}: {error}")
+        if not (math.isfinite(v) and math.isfinite(w)):
+            return self._stop(now, State.ERROR, "policy returned a non-finite command")
+        return self._filter(now, v, w, scan)
+
+    def watchdog(self, now: float) -> Decision | None:
+        """For a timer: a stop decision when input went stale while a goal is active (scans drive
+        ``decide``, so without this a vanished lidar would leave the last command standing)."""
+        fault = self._precheck(now)
+        if fault is None or fault[0] in (State.IDLE, State.REACHED):
+            return None
+        return self._stop(now, *fault)
+
+    def status(self) -> dict:
+        """The last decision's state for the status topic: {"state", "distance", "detail"}."""
+        distance = self.distance
+        return {"state": str(self._last[0]), "distance": None if distance is None else round(distance, 3),
+                "detail": self._last[1]}
+
+    # --- internals ----------------------------------------------------------------------------------
+    def _precheck(self, now: float) -> tuple[State, str] | None:
+        """Goal and freshness checks shared by ``decide`` and ``watchdog``."""
+        if self.goal is None:
+            return State.IDLE, "no goal"
+        if self._reached:
+            return State.REACHED, "goal reached"
+        if self._odom_problem is not None:
+            return State.ERROR, self._odom_problem
+        timeout = self.config.stale_timeout
+        if self._pose is None:
+            return State.STALE_INPUT, "waiting for odometry"
+        if now - self._odom_time > timeout:
+            return State.STALE_INPUT, f"no odometry for more than {timeout:g} s"
+        if now - self._scan_time > timeout:
+            return State.STALE_INPUT, f"no scan for more than {timeout:g} s"
+        return None
+
+    @staticmethod
+    def _scan_fault(scan: ScanReport) -> tuple[State, str] | None:
+        return None if scan.problem is None else (State.ERROR, scan.problem)
+
+    def _filter(self, now: float, v: float, w: float, scan: ScanReport) -> Decision:
+        """Limits, then acceleration limits, then the emergency stop (which overrides smoothing)."""
+        limits, config = self.config.limits, self.config
+        v = min(max(v, limits.v_min), limits.v_max)
+        w = min(max(w, -limits.w_max), limits.w_max)
+        v_prev, w_prev, t_prev = self._command
+        dt = min(max(now - t_prev, 0.0), config.stale_timeout)
+        if config.max_linear_accel > 0.0:
+            v = v_prev + min(max(v - v_prev, -config.max_linear_accel * dt), config.max_linear_accel * dt)
+        if config.max_angular_accel > 0.0:
+            w = w_prev + min(max(w - w_prev, -config.max_angular_accel * dt), config.max_angular_accel * dt)
+        state, detail = State.NAVIGATING, "navigating"
+        if scan.ahead < config.stop_distance:
+            state, detail = State.BLOCKED, "obstacle within stop distance ahead: forward motion stopped"
+            v = min(v, 0.0)
+        if v < 0.0 and not scan.sees_behind:
+            state, detail, v = State.BLOCKED, "no usable beams behind: reversing refused", 0.0
+        elif scan.behind < config.stop_distance and v < 0.0:
+            state, detail, v = State.BLOCKED, "obstacle within stop distance behind: reversing stopped", 0.0
+        return self._emit(now, v, w, state, detail)
+
+    def _stop(self, now: float, state: State, detail: str) -> Decision:
+        return self._emit(now, 0.0, 0.0, state, detail)
+
+    def _emit(self, now: float, v: float, w: float, state: State, detail: str) -> Decision:
+        changed = (state, detail) != self._last
+        self._last = (state, detail)
+        self._command = (v, w, now)
+        return Decision(v, w, state, detail, self.distance, changed)

@@ -1,0 +1,272 @@
+"""The navigator's safety layer without ROS: watchdog, goal state machine, limits, e-stop, scan inspection."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from iltd3_nav.safety import (
+    SafetyConfig,
+    ScanReport,
+    State,
+    Supervisor,
+    clamp_limits,
+    inspect_scan,
+)
+from iltd3_nav.sim.robot import ActionLimits
+
+CLEAR = ScanReport(usable=360, ahead=math.inf, behind=math.inf, sees_behind=True)
+FULL_SPEED = lambda pose, goal: (10.0, -10.0)  # noqa: E731  (a policy that always asks for too much)
+
+
+def ring(beams: int = 360, distance: float = 3.0, fov: float = 2 * math.pi) -> dict:
+    """Scan geometry + ranges of a lidar centred on the robot seeing a wall at ``distance`` everywhere."""
+    return dict(ranges=np.full(beams, distance), angle_min=-fov / 2, angle_increment=fov / beams,
+                range_min=0.1, range_max=10.0)
+
+
+def navigating(config: SafetyConfig | None = None, now: float = 0.0) -> Supervisor:
+    sup = Supervisor(config or SafetyConfig())
+    sup.set_goal(5.0, 0.0)
+    sup.on_odometry(now, 0.0, 0.0, 0.0)
+    sup.on_scan(now)
+    return sup
+
+
+# --- scan inspection ---------------------------------------------------------------------------------
+
+def test_inspect_scan_finds_nearest_return_in_each_corridor():
+    scan = ring(360, 3.0)
+    scan["ranges"][180] = 0.4  # straight ahead (bearing 0)
+    scan["ranges"][0] = 0.7  # straight behind
+    scan["ranges"][90] = 0.2  # to the right: outside both corridors
+    report = inspect_scan(**scan, stop_half_width=0.15)
+    assert report.problem is None and report.usable == 360
+    assert report.ahead == pytest.approx(0.4)
+    assert report.behind == pytest.approx(0.7)
+    assert report.sees_behind
+
+
+def test_inspect_scan_lateral_offset_decides_corridor_membership():
+    scan = ring(360, 3.0)
+    scan["ranges"][190] = 0.5  # 10 deg left: y = 0.087 m, inside a 0.15 m half width, outside 0.05 m
+    assert inspect_scan(**scan, stop_half_width=0.15).ahead == pytest.approx(0.5 * math.cos(math.radians(10)))
+    assert inspect_scan(**scan, stop_half_width=0.05).ahead > 2.9
+
+
+def test_inspect_scan_applies_yaw_offset():
+    scan = ring(360, 3.0)
+    scan["ranges"][0] = 0.4  # behind in the lidar frame, ahead once the lidar is mounted backwards
+    assert inspect_scan(**scan, stop_half_width=0.15, yaw_offset=math.pi).ahead == pytest.approx(0.4)
+
+
+def test_inspect_scan_encodings():
+    scan = ring(4, 3.0)  # bearings -180, -90, 0, 90 deg
+    scan["ranges"] = np.array([np.nan, np.nan, -np.inf, np.nan])
+    report = inspect_scan(**scan, stop_half_width=0.15)
+    assert report.usable == 1 and report.ahead == pytest.approx(0.1)  # -inf: too close -> range_min
+    scan["ranges"] = np.array([np.nan, np.nan, 0.0, np.nan])
+    assert inspect_scan(**scan, stop_half_width=0.15).problem == "scan has no usable beams"
+    assert inspect_scan(**scan, stop_half_width=0.15, zero_means="too_close").ahead == pytest.approx(0.1)
+    assert inspect_scan(**scan, stop_half_width=0.15, zero_means="no_return").ahead == pytest.approx(10.0)
+
+
+@pytest.mark.parametrize(("change", "problem"), [
+    (dict(ranges=np.array([])), "scan has no beams"),
+    (dict(angle_increment=0.0), "bad scan angles"),
+    (dict(angle_min=math.nan), "bad scan angles"),
+    (dict(range_min=-1.0), "bad scan limits"),
+    (dict(range_max=0.05), "bad scan limits"),
+    (dict(range_max=math.nan), "bad scan limits"),
+    (dict(ranges=np.full(360, math.nan)), "scan has no usable beams"),
+])
+def test_inspect_scan_flags_unusable_scans(change, problem):
+    assert inspect_scan(**{**ring(), **change}, stop_half_width=0.15).problem.startswith(problem)
+
+
+def test_front_only_lidar_does_not_see_behind():
+    report = inspect_scan(**ring(270, 3.0, fov=math.radians(270)), stop_half_width=0.15)
+    assert report.problem is None and not report.sees_behind
+
+
+# --- goal state machine and watchdog ----------------------------------------------------------------
+
+def test_idle_without_goal_and_policy_not_called():
+    sup = Supervisor(SafetyConfig())
+    sup.on_odometry(0.0, 0.0, 0.0, 0.0)
+    sup.on_scan(0.0)
+    decision = sup.decide(0.0, CLEAR, lambda *_: pytest.fail("policy must not run without a goal"))
+    assert (decision.v, decision.w, decision.state, decision.active) == (0.0, 0.0, State.IDLE, False)
+    assert sup.status() == {"state": "idle", "distance": None, "detail": "no goal"}
+
+
+def test_navigating_clamps_to_limits():
+    limits = ActionLimits(0.0, 0.3, 0.8)
+    decision = navigating(SafetyConfig(limits=limits)).decide(0.0, CLEAR, FULL_SPEED)
+    assert decision.state == State.NAVIGATING and decision.active
+    assert (decision.v, decision.w) == (0.3, -0.8)
+    assert decision.distance == pytest.approx(5.0)
+
+
+def test_policy_receives_pose_and_goal():
+    seen = []
+    sup = navigating()
+    sup.on_odometry(0.0, 1.0, 2.0, 0.5)
+    sup.decide(0.0, CLEAR, lambda pose, goal: seen.append((pose, goal)) or (0.1, 0.0))
+    assert seen == [((1.0, 2.0, 0.5), (5.0, 0.0))]
+
+
+def test_goal_reached_is_sticky_until_a_new_goal():
+    sup = navigating(SafetyConfig(goal_tolerance=0.3))
+    sup.on_odometry(0.0, 4.8, 0.0, 0.0)
+    reached = sup.decide(0.0, CLEAR, FULL_SPEED)
+    assert (reached.state, reached.v, reached.w, reached.changed) == (State.REACHED, 0.0, 0.0, True)
+    sup.on_odometry(0.1, 0.0, 0.0, 0.0)  # pushed away: still reached, not restarted
+    assert sup.decide(0.1, CLEAR, FULL_SPEED).state == State.REACHED
+    sup.set_goal(0.0, 3.0)
+    assert sup.decide(0.1, CLEAR, FULL_SPEED).state == State.NAVIGATING
+
+
+def test_cancel_goes_idle():
+    sup = navigating()
+    sup.cancel()
+    assert sup.decide(0.0, CLEAR, FULL_SPEED).state == State.IDLE
+    with pytest.raises(ValueError, match="finite"):
+        sup.set_goal(math.nan, 0.0)
+
+
+@pytest.mark.parametrize(("odom_t", "scan_t", "detail"), [
+    (0.0, 0.9, "no odometry for more than 0.5 s"),
+    (0.9, 0.0, "no scan for more than 0.5 s"),
+])
+def test_stale_input_stops_and_recovers(odom_t, scan_t, detail):
+    sup = navigating()
+    sup.on_odometry(odom_t, 0.0, 0.0, 0.0)
+    sup.on_scan(scan_t)
+    stale = sup.decide(1.0, CLEAR, FULL_SPEED)
+    assert (stale.state, stale.detail, stale.v, stale.w) == (State.STALE_INPUT, detail, 0.0, 0.0)
+    assert stale.active  # a goal is still pending: zeros keep going out
+    sup.on_odometry(1.0, 0.0, 0.0, 0.0)
+    sup.on_scan(1.0)
+    assert sup.decide(1.0, CLEAR, FULL_SPEED).state == State.NAVIGATING
+
+
+def test_waiting_for_odometry():
+    sup = Supervisor(SafetyConfig())
+    sup.set_goal(1.0, 1.0)
+    sup.on_scan(0.0)
+    assert sup.decide(0.0, CLEAR, FULL_SPEED).detail == "waiting for odometry"
+
+
+def test_watchdog_fires_only_when_stale_with_an_active_goal():
+    sup = navigating()
+    assert sup.watchdog(0.4) is None
+    stop = sup.watchdog(0.6)
+    assert (stop.state, stop.v, stop.w, stop.changed) == (State.STALE_INPUT, 0.0, 0.0, True)
+    assert not sup.watchdog(0.7).changed  # logged once per change, not per tick
+    sup.cancel()
+    assert sup.watchdog(5.0) is None
+
+
+def test_bad_scan_and_bad_odometry_are_errors_that_recover():
+    sup = navigating()
+    bad = ScanReport(0, 0.0, 0.0, False, "scan has no usable beams")
+    assert sup.decide(0.0, bad, FULL_SPEED).state == State.ERROR
+    sup.on_odometry(0.0, math.nan, 0.0, 0.0)
+    assert sup.decide(0.0, CLEAR, FULL_SPEED).detail == "odometry pose is not finite"
+    sup.on_odometry(0.0, 0.0, 0.0, 0.0)
+    assert sup.decide(0.0, CLEAR, FULL_SPEED).state == State.NAVIGATING
+
+
+def test_policy_failures_stop_the_robot():
+    def broken(pose, goal):
+        raise RuntimeError("tensor shape mismatch")
+
+    sup = navigating()
+    failed = sup.decide(0.0, CLEAR, broken)
+    assert (failed.state, failed.v, failed.w) == (State.ERROR, 0.0, 0.0)
+    assert "tensor shape mismatch" in failed.detail
+    nan = sup.decide(0.0, CLEAR, lambda *_: (math.nan, 0.0))
+    assert (nan.state, nan.detail, nan.v) == (State.ERROR, "policy returned a non-finite command", 0.0)
+
+
+def test_changed_flag_marks_state_transitions_only():
+    sup = navigating()
+    flags = [sup.decide(0.0, CLEAR, FULL_SPEED).changed for _ in range(3)]
+    assert flags == [True, False, False]
+
+
+# --- emergency stop and acceleration limits ---------------------------------------------------------
+
+def test_obstacle_ahead_blocks_forward_but_allows_turning():
+    sup = navigating(SafetyConfig(stop_distance=0.3))
+    near = ScanReport(360, ahead=0.2, behind=math.inf, sees_behind=True)
+    decision = sup.decide(0.0, near, lambda *_: (0.4, 0.7))
+    assert (decision.state, decision.v, decision.w) == (State.BLOCKED, 0.0, 0.7)
+    assert sup.decide(0.0, CLEAR, lambda *_: (0.4, 0.7)).state == State.NAVIGATING
+
+
+def test_reversing_needs_a_clear_and_visible_rear():
+    config = SafetyConfig(limits=ActionLimits(-0.2, 0.5, 1.0), stop_distance=0.3)
+    back = lambda *_: (-0.2, 0.0)  # noqa: E731
+    sup = navigating(config)
+    ahead_blocked = ScanReport(360, ahead=0.1, behind=math.inf, sees_behind=True)
+    assert sup.decide(0.0, ahead_blocked, back).v == -0.2  # backing away from an obstacle is fine
+    blind = ScanReport(270, ahead=math.inf, behind=math.inf, sees_behind=False)
+    assert (sup.decide(0.0, blind, back).v, sup.decide(0.0, blind, back).state) == (0.0, State.BLOCKED)
+    wall_behind = ScanReport(360, ahead=math.inf, behind=0.2, sees_behind=True)
+    assert sup.decide(0.0, wall_behind, back).v == 0.0
+
+
+def test_acceleration_limits_ramp_commands_but_not_stops():
+    config = SafetyConfig(max_linear_accel=1.0, max_angular_accel=2.0)
+    sup = navigating(config)
+    first = sup.decide(0.0, CLEAR, FULL_SPEED)  # no previous command: dt capped at stale_timeout
+    assert (first.v, first.w) == pytest.approx((0.5, -1.0))
+    bad = ScanReport(0, 0.0, 0.0, False, "scan has no usable beams")
+    assert sup.decide(0.0, bad, FULL_SPEED).v == 0.0  # a fault stops at once, whatever the ramp
+    ramp = []
+    for step in range(1, 4):
+        sup.on_odometry(0.1 * step, 0.0, 0.0, 0.0)
+        sup.on_scan(0.1 * step)
+        ramp.append(sup.decide(0.1 * step, CLEAR, FULL_SPEED))
+    assert [d.v for d in ramp] == pytest.approx([0.1, 0.2, 0.3])
+    assert [d.w for d in ramp] == pytest.approx([-0.2, -0.4, -0.6])
+    near = ScanReport(360, ahead=0.1, behind=math.inf, sees_behind=True)
+    assert sup.decide(0.35, near, FULL_SPEED).v == 0.0  # the e-stop is not smoothed
+
+
+@settings(max_examples=300, deadline=None)
+@given(v=st.floats(allow_nan=True, allow_infinity=True), w=st.floats(allow_nan=True, allow_infinity=True),
+       ahead=st.floats(0.0, 10.0), now=st.floats(0.0, 100.0), accel=st.sampled_from([0.0, 0.5]))
+def test_every_decision_is_finite_and_within_limits(v, w, ahead, now, accel):
+    limits = ActionLimits(-0.1, 0.4, 0.9)
+    sup = navigating(SafetyConfig(limits=limits, max_linear_accel=accel, max_angular_accel=accel), now)
+    scan = ScanReport(100, ahead=ahead, behind=ahead, sees_behind=True)
+    d = sup.decide(now, scan, lambda *_: (v, w))
+    assert math.isfinite(d.v) and math.isfinite(d.w)
+    assert limits.v_min <= d.v <= limits.v_max and abs(d.w) <= limits.w_max
+    if ahead < sup.config.stop_distance:
+        assert d.v <= 0.0
+
+
+# --- configuration ----------------------------------------------------------------------------------
+
+def test_clamp_limits_narrows_never_widens():
+    model = ActionLimits(-0.2, 0.5, 1.0)
+    assert clamp_limits(model, 0.0, 0.0) == model
+    assert clamp_limits(model, 0.3, 2.0) == ActionLimits(-0.2, 0.3, 1.0)
+    assert clamp_limits(model, 0.1, 0.5) == ActionLimits(-0.1, 0.1, 0.5)
+    with pytest.raises(ValueError, match="bad action limits"):
+        clamp_limits(ActionLimits(0.1, 0.5, 1.0), 0.05, 0.0)
+
+
+@pytest.mark.parametrize("bad", [dict(stale_timeout=0.0), dict(goal_tolerance=-1.0),
+                                 dict(stop_distance=math.nan), dict(max_linear_accel=-1.0)])
+def test_config_rejects_bad_values(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        SafetyConfig(**bad)
