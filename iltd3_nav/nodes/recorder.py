@@ -1,0 +1,164 @@
+"""``ros2 run iltd3_nav recorder``: record teleop demonstrations to a rosbag2 MCAP bag.
+
+A thin adapter over ``iltd3_nav.bagio.BagWriter``: it discovers the wanted topics, subscribes raw with a QoS
+compatible with every publisher (as ``ros2 bag record`` does), and writes the CDR bytes as received, stamped
+with the node clock (``use_sim_time:=true`` records simulation time from /clock).
+
+Episodes: the bag keeps ``/goal_pose`` (a goal starts a demonstration, the next goal ends it) and
+``/episode`` (std_msgs/String an operator or ``iltd3 demos`` publishes: ``start``, ``end``, or
+``end <outcome>`` such as ``end reached``); ``iltd3 dataset`` cuts episodes from them, and falls back to
+hindsight goals when a bag has neither.
+
+Parameters (``--ros-args -p name:=value``):
+  output            bag directory; default ``rosbag2_YYYY_MM_DD-HH_MM_SS``; an existing one is never overwritten
+  topics            topics to record (default /scan /odom /cmd_vel /goal_pose /episode)
+  compression       ``zstd`` (default) or ``none`` (per MCAP chunk)
+  chunk_size        bytes per MCAP chunk before it is closed (default 1 MiB)
+  flush_period      seconds between forced chunk flushes: the most a SIGKILL can lose (default 0.5)
+  max_bag_size      split to a new file after this many bytes (0 = never)
+  max_bag_duration  split to a new file after this many seconds (0 = never)
+SIGINT/SIGTERM close a complete, indexed bag. A write error (disk full, directory gone) logs a clear error,
+stops recording and exits with status 1; what was flushed stays readable.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+from functools import partial
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from iltd3_nav.bagio import BagError, BagWriter, TopicInfo, qos_profile
+
+DEFAULT_TOPICS = ["/scan", "/odom", "/cmd_vel", "/goal_pose", "/episode"]
+SUBSCRIPTION_DEPTH = 1000
+
+
+def offered_qos(profile: QoSProfile) -> dict:
+    """A publisher's rclpy QoS as the rosbag2 v9 dict ``bagio`` writes."""
+    return qos_profile(
+        reliability=profile.reliability.name.lower(),
+        durability=profile.durability.name.lower(),
+        history=profile.history.name.lower(),
+        depth=profile.depth,
+        deadline_ns=profile.deadline.nanoseconds,
+        lifespan_ns=profile.lifespan.nanoseconds,
+        liveliness=profile.liveliness.name.lower(),
+        liveliness_lease_duration_ns=profile.liveliness_lease_duration.nanoseconds,
+        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions,
+    )
+
+
+def subscription_qos(offered: list[QoSProfile]) -> QoSProfile:
+    """Reliable / transient-local only when every publisher offers it, so no publisher is left unmatched."""
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
+    latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=SUBSCRIPTION_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+def message_class(type_name: str):
+    """``pkg/msg/Type`` -> its Python class; None when that interface package is not installed."""
+    package, _, name = type_name.rpartition("/")
+    try:
+        return getattr(importlib.import_module(package.replace("/", ".")), name)
+    except (ImportError, AttributeError):
+        return None
+
+
+class Recorder(Node):
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        output = self.declare_parameter("output", "").value or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+        self.wanted = set(self.declare_parameter("topics", DEFAULT_TOPICS).value)
+        self.writer = BagWriter(
+            output,
+            compression=self.declare_parameter("compression", "zstd").value,
+            chunk_size=self.declare_parameter("chunk_size", 1024 * 1024).value,
+            flush_period=self.declare_parameter("flush_period", 0.5).value,
+            max_bag_size=self.declare_parameter("max_bag_size", 0).value,
+            max_bag_duration=float(self.declare_parameter("max_bag_duration", 0.0).value),
+        )
+        self.error: str | None = None
+        self.subscriptions_by_topic: dict[str, object] = {}
+        self.create_timer(0.2, self._discover)
+        self.create_timer(self.writer.flush_period, self._flush)
+        self.get_logger().info(f"recording {sorted(self.wanted)} to {self.writer.path}")
+        self._discover()
+
+    def _discover(self) -> None:
+        """Subscribe to each wanted topic once it has a publisher (its QoS and type are known then)."""
+        for name, types in self.get_topic_names_and_types():
+            if name not in self.wanted or name in self.subscriptions_by_topic:
+                continue
+            publishers = self.get_publishers_info_by_topic(name)
+            cls = message_class(types[0])
+            if not publishers:
+                continue
+            if cls is None:
+                self.get_logger().warning(f"not recording {name}: type {types[0]} is not installed")
+                self.subscriptions_by_topic[name] = None
+                continue
+            info = TopicInfo(name, types[0], tuple(offered_qos(p.qos_profile) for p in publishers),
+                             type_hash=str(publishers[0].topic_type_hash))
+            topic_id = self._guarded(self.writer.add_topic, info)
+            if topic_id is None:
+                return
+            self.subscriptions_by_topic[name] = self.create_subscription(
+                cls, name, partial(self._on_message, topic_id),
+                subscription_qos([p.qos_profile for p in publishers]), raw=True)
+            self.get_logger().info(f"recording {name} ({types[0]})")
+
+    def _on_message(self, topic_id: int, data: bytes) -> None:
+        if self.error is None:
+            self._guarded(self.writer.write, topic_id, self.get_clock().now().nanoseconds, data)
+
+    def _flush(self) -> None:
+        if self.error is None:
+            self._guarded(self.writer.flush)
+
+    def _guarded(self, function, *args):
+        try:
+            return function(*args)
+        except BagError as err:
+            self.error = str(err)
+            self.get_logger().error(self.error)
+            return None
+
+    def close(self) -> None:
+        self.writer.close()
+        self.get_logger().info(f"closed {self.writer.path}: {self.writer.message_count} messages "
+                               f"in {len(self.writer.files)} file(s)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=argv)
+    try:
+        node = Recorder()
+    except BagError as err:
+        print(f"recorder: {err}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
+    try:
+        while rclpy.ok() and node.error is None:
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 1 if node.error else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,147 @@
+"""Recorder node over real DDS: byte-exact round trip, real offered QoS, SIGINT/SIGTERM close, SIGKILL survival."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from conftest import executable, wait_for
+from mcap.reader import make_reader
+
+from iltd3_nav.bagio import read_mcap
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def node(ros_env):
+    import rclpy
+
+    rclpy.init()
+    node = rclpy.create_node("recorder_test_publisher")
+    yield node
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def spin(node):
+    import rclpy
+
+    return lambda: rclpy.spin_once(node, timeout_sec=0.02)
+
+
+def serialized(msg) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    return bytes(serialize_message(msg))
+
+
+def same_payloads(received: list[bytes], sent: list[bytes]) -> bool:
+    """DDS pads each payload with up to 3 zero bytes; the recorder keeps exactly what arrived."""
+    return len(received) == len(sent) and all(
+        r[: len(s)] == s and set(r[len(s):]) <= {0} and len(r) - len(s) < 4
+        for r, s in zip(received, sent, strict=True))
+
+
+def start_recorder(launch, bag: Path, *params: str):
+    return launch([*executable("recorder"), "--ros-args", "-p", f"output:={bag}", *params])
+
+
+def string_publisher(node, topic="/episode"):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    return node.create_publisher(String, topic, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+
+
+def published_strings(node, publisher, texts, recorder_proc):
+    from std_msgs.msg import String
+
+    assert wait_for(lambda: publisher.get_subscription_count() > 0, 15.0, spin(node)), \
+        f"recorder never subscribed: {recorder_proc.stdout.read() if recorder_proc.poll() is not None else ''}"
+    out = []
+    for text in texts:
+        msg = String(data=text)
+        publisher.publish(msg)
+        out.append(serialized(msg))
+    return out
+
+
+def mcap_count(path: Path) -> int:
+    try:
+        return len(read_mcap(path).messages)
+    except Exception:  # the file may not exist or be empty yet
+        return 0
+
+
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM])
+def test_round_trip_same_bytes_real_qos_and_complete_bag(tmp_path, launch, node, stop) -> None:
+    from rclpy.qos import qos_profile_sensor_data
+    from rosbags.highlevel import AnyReader
+    from sensor_msgs.msg import LaserScan
+
+    bag = tmp_path / "rec"
+    recorder = start_recorder(launch, bag)
+    scans = node.create_publisher(LaserScan, "/scan", qos_profile_sensor_data)
+    episode = string_publisher(node)
+    texts = published_strings(node, episode, [f"end {i}" for i in range(20)], recorder)
+    assert wait_for(lambda: scans.get_subscription_count() > 0, 15.0, spin(node))
+    scan = LaserScan(angle_min=-3.14, angle_increment=0.01, range_min=0.1, range_max=5.0,
+                     ranges=[1.5] * 628)
+    scan.header.frame_id = "laser"
+    scan_bytes = serialized(scan)
+    # best-effort scans may drop while the connection settles; keep publishing until some are recorded
+    assert wait_for(lambda: (scans.publish(scan), mcap_count(bag / "rec_0.mcap") >= 25)[1], 20.0, spin(node))
+    recorder.send_signal(stop)
+    assert recorder.wait(timeout=15) == 0
+
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["ros_distro"] == "jazzy"
+    topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    assert topics["/scan"]["topic_metadata"]["offered_qos_profiles"][0]["reliability"] == "best_effort"
+    assert topics["/episode"]["topic_metadata"]["offered_qos_profiles"][0]["reliability"] == "reliable"
+    assert topics["/scan"]["topic_metadata"]["type_description_hash"].startswith("RIHS01_")
+
+    with AnyReader([bag]) as reader:  # needs the summary: the bag was closed properly
+        by_topic: dict[str, list[bytes]] = {}
+        for conn, _, data in reader.messages():
+            by_topic.setdefault(conn.topic, []).append(bytes(data))
+    assert same_payloads(by_topic["/episode"], texts)
+    assert same_payloads(by_topic["/scan"], [scan_bytes] * len(by_topic["/scan"]))
+    assert topics["/scan"]["message_count"] == len(by_topic["/scan"])
+    with (bag / "rec_0.mcap").open("rb") as stream:
+        mcap = make_reader(stream)
+        assert [m.data for _, c, m in mcap.iter_messages() if c.topic == "/episode"] == by_topic["/episode"]
+        channels = {c.topic: c for c in mcap.get_summary().channels.values()}
+        assert channels["/scan"].metadata["topic_type_hash"].startswith("RIHS01_")
+
+
+def test_sigkill_loses_under_a_second(tmp_path, launch, node) -> None:
+    bag = tmp_path / "killed"
+    recorder = start_recorder(launch, bag, "-p", "max_bag_size:=2000", "-p", "compression:=none")
+    episode = string_publisher(node)
+    published_strings(node, episode, ["start"], recorder)
+    rate_hz, sent = 50, 1
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 2.5:  # a steady 50 Hz stream, like a lidar
+        published_strings(node, episode, [f"tick {sent}"], recorder)
+        sent += 1
+        spin(node)()
+        time.sleep(1.0 / rate_hz)
+    recorder.send_signal(signal.SIGKILL)
+    recorder.wait(timeout=10)
+    files = sorted(bag.glob("killed_*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    assert len(files) > 1, "max_bag_size must split the recording"
+    readable = sum(len(read_mcap(f).messages) for f in files)
+    assert read_mcap(files[-1]).problem is not None  # the open file has no footer
+    assert sent - readable <= rate_hz * 1.0, f"lost {sent - readable} of {sent} messages"
+
+
+def test_unwritable_output_is_a_clear_error(tmp_path, launch) -> None:
+    (tmp_path / "file").write_text("")
+    proc = start_recorder(launch, tmp_path / "file" / "bag")
+    assert proc.wait(timeout=20) == 1
+    assert "cannot create bag directory" in proc.stdout.read()
