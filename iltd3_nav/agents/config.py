@@ -1,0 +1,88 @@
+"""Hyper-parameters in one place: the paper's Table 1 defaults, plus the choices the paper leaves open."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+
+from iltd3_nav.models import NetworkConfig
+
+ALGORITHMS = ("il", "ddpg", "td3", "td3-lstm", "il-td3")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Everything an agent needs; ``algorithm`` switches the TD3 tricks and the history on or off."""
+
+    algorithm: str = "il-td3"
+    # Paper, Table 1.
+    gamma: float = 0.99
+    lr: float = 5e-4
+    buffer_size: int = 50_000
+    batch_size: int = 80
+    exploration_noise: float = 0.2
+    tau: float = 3e-3
+    # TD3's usual values (Fujimoto et al. 2018), as the issue asks.
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_delay: int = 2
+    # Left open by the paper: our choices.
+    history: int = 4
+    hidden: tuple[int, ...] = (128, 128)
+    lstm_hidden: int = 64
+    bc_lr: float = 1e-3
+    bc_epochs: int = 30
+    bc_batch_size: int = 256
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"unknown algorithm {self.algorithm!r}; expected one of {', '.join(ALGORITHMS)}")
+
+    @property
+    def twin(self) -> bool:
+        """TD3 and its descendants use twin critics, target smoothing and delayed actor updates; DDPG does not."""
+        return self.algorithm != "ddpg"
+
+    @property
+    def recurrent(self) -> bool:
+        return self.algorithm in ("td3-lstm", "il-td3")
+
+    @property
+    def window(self) -> int:
+        """States per sample the networks see: H for the LSTM variants, 1 otherwise."""
+        return self.history if self.recurrent else 1
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["hidden"] = list(self.hidden)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> AgentConfig:
+        known = {f.name for f in fields(cls)}
+        values = {k: v for k, v in data.items() if k in known}
+        if "hidden" in values:
+            values["hidden"] = tuple(values["hidden"])
+        return cls(**values)
+
+
+def network_configs(algorithm: str, *, history: int = 4, hidden: tuple[int, ...] = (128, 128),
+                    lstm_hidden: int = 64, obs_dim: int = 38, act_dim: int = 2) -> dict[str, NetworkConfig]:
+    """The networks ``algorithm`` trains, by name: ``il_actor`` (feed-forward BC), ``actor`` and ``critic``."""
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; expected one of {', '.join(ALGORITHMS)}")
+    feed_forward = NetworkConfig(obs_dim, act_dim, tuple(hidden), 0, 1)
+    recurrent = NetworkConfig(obs_dim, act_dim, tuple(hidden), lstm_hidden, history)
+    rl = recurrent if algorithm in ("td3-lstm", "il-td3") else feed_forward
+    configs: dict[str, NetworkConfig] = {}
+    if algorithm in ("il", "il-td3"):
+        configs["il_actor"] = feed_forward
+    if algorithm != "il":
+        configs["actor"] = rl
+        configs["critic"] = rl
+    return configs
+
+
+def agent_network_configs(config: AgentConfig) -> dict[str, NetworkConfig]:
+    return network_configs(config.algorithm, history=config.history, hidden=config.hidden,
+                           lstm_hidden=config.lstm_hidden)

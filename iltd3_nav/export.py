@@ -1,0 +1,156 @@
+"""Export trained networks to one self-describing TorchScript file the robot loads without training code.
+
+The file is ``torch.jit.save`` of a scripted ``StreamingPolicy`` with ``metadata.json`` inside it (format version,
+algorithm, observation spec, history H, control period, action limits, yaw convention, training worlds, git
+revision, network sizes). ``iltd3_nav.runtime.NavigationPolicy`` reads it back. For IL-TD3 the file holds both
+actors (IL first, TD3-LSTM second) and the critic Q1 that picks between them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import warnings
+from datetime import UTC, datetime
+from pathlib import Path
+
+import torch
+
+from iltd3_nav.models import Actor, Critic, NetworkConfig, StreamingPolicy
+from iltd3_nav.perception import ObservationSpec
+from iltd3_nav.sim.robot import ActionLimits
+
+FORMAT_VERSION = 1
+METADATA_FILE = "metadata.json"
+YAW_CONVENTION = "REP 103: x forward, y left, yaw counter-clockwise from +x (rad); goal angle in the robot frame"
+CONTROL_PERIOD = 0.1
+"""Seconds between decisions in training (the simulator's dt); the runtime samples history at this period."""
+
+ALGORITHMS = ("il", "ddpg", "td3", "td3-lstm", "il-td3")
+PROPOSERS = {"il": ("il_actor",), "ddpg": ("actor",), "td3": ("actor",), "td3-lstm": ("actor",),
+             "il-td3": ("il_actor", "actor")}
+"""Which trained actors propose actions in the exported policy, in order; only il-td3 adds a selecting critic."""
+
+
+def git_revision() -> str:
+    """HEAD of the repository this file lives in, with ``-dirty`` for uncommitted changes; ``unknown`` outside git."""
+    repo = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True,
+                              check=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo,
+                               capture_output=True, text=True, check=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("-dirty" if dirty else "")
+
+
+def export_policy(
+    path: str | Path,
+    *,
+    algorithm: str,
+    actors: list[Actor],
+    critic: Critic | None,
+    network: NetworkConfig,
+    observation: ObservationSpec | None = None,
+    action_limits: ActionLimits | None = None,
+    control_period: float = CONTROL_PERIOD,
+    train_worlds: list[str] | None = None,
+    extra: dict | None = None,
+) -> Path:
+    """Script the decision step of ``actors`` (+ selecting ``critic``) and write it with its metadata.
+
+    ``network`` is the recurrent networks' config (it sets H and the LSTM width); feed-forward actors ignore it.
+    """
+    observation = observation or ObservationSpec()
+    action_limits = action_limits or ActionLimits()
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; expected one of {ALGORITHMS}")
+    if network.obs_dim != observation.size:
+        raise ValueError(f"networks take {network.obs_dim} inputs but the observation has {observation.size}")
+    module = StreamingPolicy([a.eval() for a in actors], None if critic is None else critic.eval(),
+                             network.history, network.lstm_hidden)
+    with warnings.catch_warnings():  # torch 2.13 flags TorchScript as deprecated; it is still the format
+        warnings.simplefilter("ignore", DeprecationWarning)
+        scripted = torch.jit.script(module)
+    metadata = {
+        "format_version": FORMAT_VERSION,
+        "algorithm": algorithm,
+        "observation": observation.to_dict(),
+        "history": network.history,
+        "network": network.to_dict(),
+        "proposers": list(PROPOSERS[algorithm]),
+        "selection": "highest Q1" if critic is not None else "single actor",
+        "control_period": float(control_period),
+        "action_limits": action_limits.to_dict(),
+        "yaw_convention": YAW_CONVENTION,
+        "train_worlds": list(train_worlds or []),
+        "git_revision": git_revision(),
+        "exported_at": datetime.now(UTC).isoformat(timespec="seconds"),
+        **(extra or {}),
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.jit.save(scripted, str(path), _extra_files={METADATA_FILE: json.dumps(metadata, indent=2)})
+    return path
+
+
+def export_random_policy(path: str | Path, *, algorithm: str = "il-td3", history: int = 4, seed: int = 0) -> Path:
+    """A real exported model of ``algorithm``'s architecture with untrained weights (for other parts' tests)."""
+    from iltd3_nav.agents.config import network_configs
+
+    torch.manual_seed(seed)
+    configs = network_configs(algorithm, history=history)
+    actors = [Actor(configs[name]) for name in PROPOSERS[algorithm]]
+    critic = Critic(configs["critic"]) if algorithm == "il-td3" else None
+    return export_policy(path, algorithm=algorithm, actors=actors, critic=critic, network=configs["actor"]
+                         if "actor" in configs else configs["il_actor"], extra={"untrained": True, "seed": seed})
+
+
+def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
+    """Export a training checkpoint (``iltd3 train`` writes them) or a run folder's latest checkpoint."""
+    from iltd3_nav.agents.checkpoint import load_checkpoint, resolve_checkpoint
+
+    ckpt = load_checkpoint(resolve_checkpoint(checkpoint))
+    algorithm = ckpt["algorithm"]
+    nets = ckpt["networks"]
+    actors = []
+    for name in PROPOSERS[algorithm]:
+        actor = Actor(NetworkConfig.from_dict(nets[name]["config"]))
+        actor.load_state_dict(nets[name]["state_dict"])
+        actors.append(actor)
+    critic = None
+    if algorithm == "il-td3":
+        critic = Critic(NetworkConfig.from_dict(nets["critic1"]["config"]))
+        critic.load_state_dict(nets["critic1"]["state_dict"])
+    main_net = "actor" if "actor" in PROPOSERS[algorithm] else "il_actor"
+    env = ckpt["env"]
+    return export_policy(
+        out, algorithm=algorithm, actors=actors, critic=critic,
+        network=NetworkConfig.from_dict(nets[main_net]["config"]),
+        observation=ObservationSpec.from_dict(env["observation"]),
+        action_limits=ActionLimits.from_dict(env["action_limits"]),
+        control_period=env["control_period"], train_worlds=env["train_worlds"],
+        extra={"training": ckpt.get("progress", {}), "seed": ckpt.get("seed")},
+    )
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="iltd3 export",
+        description="Export a training run (its latest checkpoint) or a checkpoint file to one self-describing "
+                    "TorchScript model the navigator loads (iltd3_nav.runtime) without any training code.")
+    parser.add_argument("source", help="run folder written by `iltd3 train --out` or a checkpoint .pt file")
+    parser.add_argument("-o", "--output", required=True, help="model file to write, e.g. models/iltd3.pt")
+    args = parser.parse_args(argv)
+    try:
+        path = export_checkpoint(args.source, args.output)
+    except (FileNotFoundError, ValueError, KeyError) as error:
+        print(f"iltd3 export: {error}", file=sys.stderr)
+        return 1
+    print(f"wrote {path}")
+    return 0

@@ -1,0 +1,92 @@
+"""Export: one self-describing TorchScript file that reproduces the trained networks' decisions exactly."""
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+
+from iltd3_nav.export import ALGORITHMS, FORMAT_VERSION, export_policy, export_random_policy
+from iltd3_nav.models import Actor, Critic, NetworkConfig
+from iltd3_nav.runtime import NavigationPolicy
+
+SMALL = NetworkConfig(hidden=(32, 32), lstm_hidden=16, history=3)
+SMALL_FF = NetworkConfig(hidden=(32, 32))
+
+
+def il_td3_networks(seed: int = 0) -> tuple[list[Actor], Critic]:
+    torch.manual_seed(seed)
+    return [Actor(SMALL_FF), Actor(SMALL)], Critic(SMALL)
+
+
+def reference_decisions(actors: list[Actor], critic: Critic | None, observations: np.ndarray,
+                        history: int) -> np.ndarray:
+    """What training computes at each step of one episode: windows of the last H states, left-padded."""
+    obs = torch.as_tensor(observations, dtype=torch.float32)
+    decisions = []
+    with torch.no_grad():
+        for t in range(len(obs)):
+            first = t - history + 1
+            idx = torch.arange(first, t + 1).clamp(min=0)
+            seq, valid = obs[idx].unsqueeze(0), (torch.arange(first, t + 1) >= 0).unsqueeze(0)
+            proposals = torch.cat([actor(seq, valid) for actor in actors])
+            if critic is None:
+                decisions.append(proposals[0])
+                continue
+            q = critic(seq.expand(len(actors), -1, -1), valid.expand(len(actors), -1), proposals)
+            decisions.append(proposals[int(q.argmax())])
+    return torch.stack(decisions).numpy()
+
+
+def observations(steps: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-1, 1, (steps, 38)).astype(np.float32)
+
+
+def test_export_load_gives_identical_actions(tmp_path):
+    actors, critic = il_td3_networks()
+    path = export_policy(tmp_path / "p.pt", algorithm="il-td3", actors=actors, critic=critic, network=SMALL)
+    policy = NavigationPolicy.load(path)
+    obs = observations(12)
+    got = np.stack([policy.decide(o, 0.1 * t) for t, o in enumerate(obs)])
+    np.testing.assert_allclose(got, reference_decisions(actors, critic, obs, SMALL.history), atol=1e-6)
+
+
+def test_il_td3_executes_the_higher_q_proposal(tmp_path):
+    actors, critic = il_td3_networks(seed=3)
+    policy = NavigationPolicy.load(export_policy(tmp_path / "p.pt", algorithm="il-td3", actors=actors,
+                                                 critic=critic, network=SMALL))
+    chosen = set()
+    for t, o in enumerate(observations(40, seed=1)):
+        action = policy.decide(o, 0.1 * t)
+        assert policy.last_q.shape == (2,)
+        chosen.add(int(np.argmax(policy.last_q)))
+        seq = torch.as_tensor(o)[None, None]
+        proposal = actors[int(np.argmax(policy.last_q))](seq, torch.ones(1, 1, dtype=torch.bool))
+        if t == 0:  # at the first step the window is just this state, so the proposal is easy to recompute
+            np.testing.assert_allclose(action, proposal[0].detach().numpy(), atol=1e-6)
+    assert chosen == {0, 1}, "random networks should pick each proposer at least once over 40 states"
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_random_policy_of_every_algorithm_loads_with_its_metadata(tmp_path, algorithm):
+    path = export_random_policy(tmp_path / f"{algorithm}.pt", algorithm=algorithm, history=4)
+    policy = NavigationPolicy.load(path)
+    meta = policy.metadata
+    assert meta["format_version"] == FORMAT_VERSION and meta["algorithm"] == algorithm
+    assert meta["history"] == (4 if algorithm in ("td3-lstm", "il-td3") else 1)
+    assert meta["observation"] == {"sectors": 36, "max_range": 5.0, "goal_distance_scale": 10.0}
+    assert meta["action_limits"] == {"v_min": 0.0, "v_max": 0.5, "w_max": 1.0}
+    assert meta["control_period"] == 0.1 and "REP 103" in meta["yaw_convention"]
+    assert {"train_worlds", "git_revision", "network", "proposers"} <= set(meta)
+    assert len(policy.last_q) == 0
+    policy.decide(np.zeros(38, np.float32), 0.0)
+    assert len(policy.last_q) == (2 if algorithm == "il-td3" else 0)
+
+
+def test_metadata_is_plain_json_inside_the_archive(tmp_path):
+    path = export_random_policy(tmp_path / "p.pt")
+    with zipfile.ZipFile(path) as archive:
+        name = next(n for n in archive.namelist() if n.endswith("extra/metadata.json"))
+        meta = json.loads(archive.read(name))
+    assert meta["proposers"] == ["il_actor", "actor"] and meta["selection"] == "highest Q1"

@@ -1,0 +1,49 @@
+"""Networks: shapes, bounds, and the masked window LSTM the streaming runtime depends on."""
+
+import pytest
+import torch
+
+from iltd3_nav.models import Actor, Critic, HistoryEncoder, NetworkConfig
+
+RECURRENT = NetworkConfig(hidden=(32, 32), lstm_hidden=16, history=5)
+FEED_FORWARD = NetworkConfig(hidden=(32, 32))
+
+
+def test_left_padding_equals_running_only_the_valid_steps():
+    torch.manual_seed(0)
+    encoder = HistoryEncoder(38, 16)
+    seq = torch.randn(3, 5, 38)
+    valid = torch.tensor([[True] * 5, [False, False, True, True, True], [False] * 4 + [True]])
+    out = encoder(seq, valid)
+    for row, first in enumerate([0, 2, 4]):
+        alone = encoder(seq[row:row + 1, first:], torch.ones(1, 5 - first, dtype=torch.bool))
+        torch.testing.assert_close(out[row], alone[0])
+    # Padding content must not leak into the summary.
+    noisy = seq.clone()
+    noisy[1, :2] = 100.0
+    torch.testing.assert_close(encoder(noisy, valid)[1], out[1])
+
+
+@pytest.mark.parametrize("config", [RECURRENT, FEED_FORWARD], ids=["lstm", "mlp"])
+def test_actor_and_critic_shapes_and_bounds(config):
+    torch.manual_seed(1)
+    seq = torch.randn(7, config.history, 38) * 10
+    valid = torch.ones(7, config.history, dtype=torch.bool)
+    action = Actor(config)(seq, valid)
+    assert action.shape == (7, 2) and action.abs().max() <= 1.0
+    q = Critic(config)(seq, valid, action)
+    assert q.shape == (7,) and torch.isfinite(q).all()
+
+
+def test_feed_forward_networks_read_only_the_newest_state():
+    torch.manual_seed(2)
+    actor = Actor(FEED_FORWARD)
+    seq = torch.randn(4, 1, 38)
+    torch.testing.assert_close(actor(seq, torch.ones(4, 1, dtype=torch.bool)),
+                               torch.tanh(actor.head(seq[:, -1])))
+
+
+def test_config_round_trip_and_rejects_history_without_lstm():
+    assert NetworkConfig.from_dict(RECURRENT.to_dict()) == RECURRENT
+    with pytest.raises(ValueError, match="history > 1"):
+        NetworkConfig(history=4, lstm_hidden=0)
