@@ -44,3 +44,34 @@ class ActionLimits:
     @classmethod
     def from_dict(cls, data: dict) -> ActionLimits:
         return cls(**{k: float(data[k]) for k in ("v_min", "v_max", "w_max")})
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """A TurtleBot-like differential-drive disc with a 360 deg lidar at its centre.
+
+    ``accel_v`` / ``accel_w`` (m/s^2, rad/s^2) limit how fast the twist follows the command; None = instant.
+    """
+
+    radius: float = 0.2
+    limits: ActionLimits = ActionLimits()
+    dt: float = 0.1
+    accel_v: float | None = None
+    accel_w: float | None = None
+    range_min: float = 0.12
+    range_max: float = 10.0
+
+
+def integrate_pose(pose: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
+    """Exact unicycle integration over ``dt`` at constant (v, w): a straight line or a circular arc.
+
+    pose (..., 3) as (x, y, yaw); returns the new pose with yaw wrapped to [-pi, pi).
+    """
+    x, y, yaw = pose[..., 0], pose[..., 1], pose[..., 2]
+    dyaw = w * dt
+    straight = np.abs(dyaw) < 1e-9
+    safe_w = np.where(straight, 1.0, w)
+    new_yaw = yaw + dyaw
+    dx = np.where(straight, v * dt * np.cos(yaw), v / safe_w * (np.sin(new_yaw) - np.sin(yaw)))
+    dy = np.where(straight, v * dt * np.sin(yaw), -v / safe_w * (np.cos(new_yaw) - np.cos(yaw)))
+    return np.stack([x + dx, y + dy, np.mod(new_yaw + np.pi, 2 * np.pi) - np.pi], axis=-1)

@@ -1,0 +1,534 @@
+"""Vectorised navigation environments: ``VecNavEnv`` (a batch stepped in one call) and ``NavEnv`` (Gymnasium).
+
+Each control step (``dt``, 0.1 s by default) is split into substeps so that robot and obstacles together move
+at most ``MAX_SUBSTEP_MOTION`` per substep: a contact deeper than that is never stepped over, and the episode
+ends at the first substep whose robot disc touches anything (collision) or whose centre is within
+``goal_tolerance`` of the goal (reached). Then the lidar casts its beams (exact intersections, see geometry),
+the raw ranges get noise and dropouts the way real drivers encode them, and ``perception.abstract_scan`` turns
+them into the 36 sectors the policy sees - the same code path as on the robot.
+
+Vector semantics follow Gymnasium's ``AutoresetMode.SAME_STEP``: when an env's episode ends, ``step`` returns
+the first observation of its next episode, and the terminal observation is in ``info["final_obs"]`` (mask
+``info["_final_obs"]``). With ``autoreset=False`` a finished env holds still until ``reset_envs`` is called
+(what evaluation and a ROS node stepping one robot want).
+
+The robot's goal features come from odometry (which drifts if ``odom_drift`` > 0); the reward, reaching the goal
+and collisions use the true pose.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+from iltd3_nav.perception import ObservationSpec, abstract_scan, goal_features, normalize_observation
+from iltd3_nav.sim.geometry import cast_rays, point_circle_distance
+from iltd3_nav.sim.reward import RewardConfig, compute_reward
+from iltd3_nav.sim.robot import RobotConfig, integrate_pose
+from iltd3_nav.sim.world import Run, World, load_world
+
+MAX_SUBSTEP_MOTION = 0.02
+"""Largest combined robot + obstacle displacement (m) within one collision-checked substep."""
+
+OUTCOMES = ("", "reached", "collision", "timeout")
+DROPOUT_CODES = {"inf": np.inf, "zero": 0.0, "nan": np.nan}
+RANDOM_WALK_TURN = 0.8
+"""Heading diffusion (rad / sqrt(s)) of random-walking obstacles."""
+
+Interval = float | tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Domain randomisation, drawn per env at every episode start. A pair (lo, hi) is sampled uniformly.
+
+    noise_std: Gaussian range noise (m). dropout: fraction of beams dropped per scan, each episode encoding
+    drops one of ``dropout_values`` ways ("inf", "zero", "nan"), like different drivers. beams: beam-count
+    choices per episode (e.g. (360, 720, 1080, 1440, 1800)); None keeps the env's ``beams``. radius: robot
+    radius (m). velocity_scale: multiplies v and w limits. latency_steps: the sectors the policy sees are up to
+    this many control steps old. obstacle_speed_scale: multiplies moving obstacles' speeds. odom_drift: std of
+    a per-episode multiplicative error on odometry's v and w.
+    """
+
+    noise_std: Interval = 0.0
+    dropout: Interval = 0.0
+    dropout_values: tuple[str, ...] = ("inf",)
+    beams: tuple[int, ...] | None = None
+    radius: Interval | None = None
+    velocity_scale: Interval = 1.0
+    latency_steps: int = 0
+    obstacle_speed_scale: Interval = 1.0
+    odom_drift: float = 0.0
+
+    def __post_init__(self) -> None:
+        bad = set(self.dropout_values) - set(DROPOUT_CODES)
+        if bad or not self.dropout_values:
+            raise ValueError(f"dropout_values must be among {sorted(DROPOUT_CODES)}, got {self.dropout_values}")
+        if self.beams is not None and min(self.beams) < 8:
+            raise ValueError(f"beam counts must be >= 8, got {self.beams}")
+        if self.latency_steps < 0:
+            raise ValueError("latency_steps must be >= 0")
+
+
+def training_randomization() -> Randomization:
+    """A sensible domain-randomisation preset for training a policy meant for real lidars."""
+    return Randomization(noise_std=(0.0, 0.02), dropout=(0.0, 0.05), dropout_values=("inf", "zero", "nan"),
+                         beams=(360, 720, 1080, 1440, 1800), radius=(0.18, 0.24), velocity_scale=(0.8, 1.0),
+                         latency_steps=1, obstacle_speed_scale=(0.7, 1.3), odom_drift=0.01)
+
+
+def _draw(rng: np.random.Generator, spec: Interval, n: int) -> np.ndarray:
+    if isinstance(spec, tuple | list):
+        return rng.uniform(float(spec[0]), float(spec[1]), n)
+    return np.full(n, float(spec))
+
+
+def _interval_max(spec: Interval) -> float:
+    return float(max(spec)) if isinstance(spec, tuple | list) else float(spec)
+
+
+class _Loops:
+    """Closed waypoint loops of all moving obstacles, padded to one array for vectorised lookup."""
+
+    def __init__(self, world: World) -> None:
+        loops = [m.waypoints if m.waypoints is not None else np.zeros((1, 2)) for m in world.moving]
+        k = max((len(p) for p in loops), default=1) + 1
+        self.points = np.zeros((len(loops), k, 2))
+        self.cum = np.full((len(loops), k), np.inf)
+        self.length = np.ones(len(loops))
+        for i, p in enumerate(loops):
+            closed = np.concatenate([p, p[:1]])
+            seg = np.hypot(*np.diff(closed, axis=0).T)
+            self.points[i, : len(closed)] = closed
+            self.cum[i, : len(closed)] = np.concatenate([[0.0], np.cumsum(seg)])
+            self.length[i] = max(seg.sum(), 1e-9)
+
+    def position(self, s: np.ndarray) -> np.ndarray:
+        """Point at arc length s (E, M) along each loop -> (E, M, 2)."""
+        s = np.mod(s, self.length)
+        m = np.arange(self.length.size)
+        idx = np.clip(np.sum(self.cum[None] <= s[..., None], axis=-1) - 1, 0, self.cum.shape[1] - 2)
+        s0, s1 = self.cum[m, idx], self.cum[m, idx + 1]
+        frac = np.clip((s - s0) / np.maximum(s1 - s0, 1e-9), 0.0, 1.0)[..., None]
+        return self.points[m, idx] * (1.0 - frac) + self.points[m, idx + 1] * frac
+
+
+class VecNavEnv:
+    """A batch of navigation episodes in one world, stepped together (see the module docstring).
+
+    Public state (arrays over envs, read them, do not write them): ``pose`` / ``odom_pose`` (E, 3),
+    ``twist`` (E, 2) actual (v, w), ``goal`` (E, 2), ``obstacle_positions`` / ``obstacle_velocities``
+    (E, M, 2) and ``obstacle_radii`` (M,), ``radius`` (E,), ``beams`` (E,), ``outcome`` (E,) str,
+    ``steps`` (E,), ``elapsed`` (E,) s. Raw scans: ``scan(i)``; lidar geometry: ``angle_min``,
+    ``angle_increments`` (E,), ``range_min``, ``range_max``.
+    """
+
+    metadata: ClassVar[dict] = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self,
+        world: World | str,
+        num_envs: int = 1,
+        beams: int = 1800,
+        seed: int = 0,
+        *,
+        randomization: Randomization | dict | None = None,
+        robot: RobotConfig | None = None,
+        reward: RewardConfig | None = None,
+        spec: ObservationSpec | None = None,
+        autoreset: bool = True,
+        time_limit: float | None = None,
+    ) -> None:
+        self.world = load_world(world) if isinstance(world, str) else world
+        if num_envs < 1 or beams < 8:
+            raise ValueError(f"need num_envs >= 1 and beams >= 8, got {num_envs}, {beams}")
+        if isinstance(randomization, dict):
+            randomization = Randomization(**randomization)
+        self.randomization = randomization or Randomization()
+        self.robot = robot or RobotConfig()
+        self.reward_config = reward or RewardConfig()
+        self.spec = spec or ObservationSpec()
+        self.num_envs = num_envs
+        self.default_beams = beams
+        self.autoreset = autoreset
+        self.dt = self.robot.dt
+        self.max_steps = round((time_limit or self.world.time_limit) / self.dt)
+        self.angle_min = -math.pi
+        self.range_min, self.range_max = self.robot.range_min, self.robot.range_max
+        self.single_observation_space = gym.spaces.Box(-1.0, 1.0, (self.spec.size,), np.float32)
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+
+        self._loops = _Loops(self.world)
+        m = len(self.world.moving)
+        self.obstacle_radii = np.array([o.radius for o in self.world.moving], dtype=np.float64)
+        self._base_speed = np.array([o.speed for o in self.world.moving], dtype=np.float64)
+        self._is_walker = np.array([o.area is not None for o in self.world.moving], dtype=bool)
+        self._areas = np.array([o.area or self.world.bounds for o in self.world.moving]).reshape(m, 4)
+        fastest = self.robot.limits.v_max * _interval_max(self.randomization.velocity_scale) + (
+            self._base_speed.max(initial=0.0) * _interval_max(self.randomization.obstacle_speed_scale))
+        self.substeps = max(1, math.ceil(fastest * self.dt / MAX_SUBSTEP_MOTION))
+        self._next_run = 0
+        self._allocate(m)
+        self._rng = np.random.default_rng(seed)
+        self._seeded = True
+
+    # ------------------------------------------------------------------ state
+    def _allocate(self, m: int) -> None:
+        n = self.num_envs
+        self.pose = np.zeros((n, 3))
+        self.odom_pose = np.zeros((n, 3))
+        self.twist = np.zeros((n, 2))
+        self.goal = np.zeros((n, 2))
+        self.radius = np.full(n, self.robot.radius)
+        self.beams = np.full(n, self.default_beams, dtype=np.int64)
+        self.outcome = np.full(n, "", dtype=object)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.episode_return = np.zeros(n)
+        self.path_length = np.zeros(n)
+        self.obstacle_positions = np.zeros((n, m, 2))
+        self.obstacle_velocities = np.zeros((n, m, 2))
+        self._arc = np.zeros((n, m))
+        self._direction = np.ones((n, m))
+        self._heading = np.zeros((n, m))
+        self._speed = np.zeros((n, m))
+        self._noise = np.zeros(n)
+        self._dropout = np.zeros(n)
+        self._dropout_value = np.full(n, np.inf)
+        self._vscale = np.ones(n)
+        self._latency = np.zeros(n, dtype=np.int64)
+        self._odom_error = np.ones((n, 2))
+        self._history = np.zeros((n, self.randomization.latency_steps + 1, self.spec.sectors))
+        self._ranges = np.zeros(0, dtype=np.float32)
+        self._offsets = np.zeros(n + 1, dtype=np.int64)
+        self._sectors = np.zeros((n, self.spec.sectors))
+
+    @property
+    def elapsed(self) -> np.ndarray:
+        return self.steps * self.dt
+
+    @property
+    def angle_increments(self) -> np.ndarray:
+        return 2.0 * math.pi / self.beams
+
+    @property
+    def angle_increment(self) -> float:
+        """The one beam spacing of all envs (raises when beam counts are randomised per env)."""
+        if np.any(self.beams != self.beams[0]):
+            raise ValueError("envs have different beam counts: use angle_increments[i]")
+        return float(2.0 * math.pi / self.beams[0])
+
+    def scan(self, i: int) -> np.ndarray:
+        """Env i's latest raw ranges (float32, like LaserScan.ranges): +inf no return, -inf too close, drops."""
+        return self._ranges[self._offsets[i]:self._offsets[i + 1]]
+
+    @property
+    def scans(self) -> np.ndarray | list[np.ndarray]:
+        """All raw scans: an (E, beams) array when beam counts agree, else a list."""
+        if np.all(self.beams == self.beams[0]):
+            return self._ranges.reshape(self.num_envs, -1)
+        return [self.scan(i) for i in range(self.num_envs)]
+
+    @property
+    def lidar_ground_truth(self) -> np.ndarray:
+        """Sector minima (m) of the current noise-free-of-latency scan, per env (E, sectors)."""
+        return self._sectors
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        """Reset every env. ``options={"runs": [...]}`` sets episodes explicitly: Run objects or indices
+        into ``world.runs``, one per env. Without it, worlds with fixed runs cycle through them in order and
+        other worlds sample free start/goal pairs."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self._next_run = 0
+        obs = self.reset_envs(np.arange(self.num_envs), (options or {}).get("runs"))
+        return obs, {"outcome": self.outcome.copy()}
+
+    def reset_envs(self, env_ids, runs=None) -> np.ndarray:
+        """Start new episodes in ``env_ids`` (runs as in ``reset``) and return their observations."""
+        ids = np.atleast_1d(np.asarray(env_ids, dtype=np.int64))
+        episodes = [self._resolve_run(r) for r in runs] if runs is not None else [None] * len(ids)
+        if len(episodes) != len(ids):
+            raise ValueError(f"got {len(episodes)} runs for {len(ids)} envs")
+        self._randomize(ids)
+        for i, run in zip(ids, episodes, strict=True):
+            self._place(int(i), run)
+        self.twist[ids] = 0.0
+        self.outcome[ids] = ""
+        self.steps[ids] = 0
+        self.episode_return[ids] = 0.0
+        self.path_length[ids] = 0.0
+        self._observe_lidar(ids)
+        self._history[ids] = self._sectors[ids, None, :]
+        return self._observation(ids)
+
+    def _resolve_run(self, run) -> Run:
+        if isinstance(run, Run):
+            return run
+        if isinstance(run, int | np.integer):
+            if not 0 <= run < len(self.world.runs):
+                raise ValueError(f"world {self.world.name!r} has {len(self.world.runs)} runs, no index {run}")
+            return self.world.runs[int(run)]
+        start, goal = run
+        return Run(tuple(map(float, start)), tuple(map(float, goal)))
+
+    def _randomize(self, ids: np.ndarray) -> None:
+        r, rng, n = self.randomization, self._rng, len(ids)
+        self._noise[ids] = _draw(rng, r.noise_std, n)
+        self._dropout[ids] = _draw(rng, r.dropout, n)
+        values = np.array([DROPOUT_CODES[v] for v in r.dropout_values])
+        self._dropout_value[ids] = values[rng.integers(len(values), size=n)]
+        if r.beams is not None:
+            self.beams[ids] = np.asarray(r.beams)[rng.integers(len(r.beams), size=n)]
+        if r.radius is not None:
+            self.radius[ids] = _draw(rng, r.radius, n)
+        self._vscale[ids] = _draw(rng, r.velocity_scale, n)
+        self._latency[ids] = rng.integers(r.latency_steps + 1, size=n)
+        self._odom_error[ids] = 1.0 + r.odom_drift * rng.standard_normal((n, 2))
+        self._speed[ids] = self._base_speed * _draw(rng, r.obstacle_speed_scale, n)[:, None]
+
+    def _place(self, i: int, run: Run | None) -> None:
+        """Put env i's obstacles and robot at an episode start (sampled ones clear of the obstacles)."""
+        sampled = run is None and not self.world.runs
+        if run is None and self.world.runs:
+            run = self.world.runs[self._next_run % len(self.world.runs)]
+            self._next_run += 1
+        for _ in range(50):
+            if sampled:
+                run = self.world.sample_episode(self._rng)
+            self._place_obstacles(i, run.t0)
+            gap = np.hypot(*(self.obstacle_positions[i] - run.start[:2]).T) - self.obstacle_radii
+            if not sampled or gap.size == 0 or gap.min() > self.radius[i] + 0.5:
+                break
+        self.pose[i] = run.start
+        self.odom_pose[i] = run.start
+        self.goal[i] = run.goal
+
+    def _place_obstacles(self, i: int, t0: float) -> None:
+        for k, obstacle in enumerate(self.world.moving):
+            self._direction[i, k] = 1.0
+            self._heading[i, k] = self._rng.uniform(-math.pi, math.pi)
+            if obstacle.area is None:
+                self._arc[i, k] = obstacle.phase * self._loops.length[k] + self._speed[i, k] * t0
+            else:
+                x0, y0, x1, y1 = obstacle.area
+                for _ in range(100):
+                    p = self._rng.uniform((x0, y0), (x1, y1))
+                    others = np.hypot(*(self.obstacle_positions[i, :k] - p).T) - self.obstacle_radii[:k]
+                    if self.world.static_clearance(p) > obstacle.radius and np.all(others > obstacle.radius):
+                        break
+                self.obstacle_positions[i, k] = p
+        if len(self.world.moving):
+            loop_pos = self._loops.position(self._arc[i][None])[0]
+            self.obstacle_positions[i] = np.where(self._is_walker[:, None], self.obstacle_positions[i], loop_pos)
+            self.obstacle_velocities[i] = 0.0
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: np.ndarray):
+        """Advance every env one control period with normalised actions (E, 2) in [-1, 1]."""
+        a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 2)
+        v, w = self.robot.limits.to_si(a)
+        return self.step_velocities(v, w)
+
+    def step_velocities(self, v: np.ndarray, w: np.ndarray):
+        """``step`` with SI commands (m/s, rad/s), clipped to each env's (randomised) limits."""
+        lim = self.robot.limits
+        v = np.clip(np.broadcast_to(np.asarray(v, dtype=np.float64), (self.num_envs,)),
+                    lim.v_min * self._vscale, lim.v_max * self._vscale)
+        w = np.clip(np.broadcast_to(np.asarray(w, dtype=np.float64), (self.num_envs,)),
+                    -lim.w_max * self._vscale, lim.w_max * self._vscale)
+        active = self.outcome == ""
+        reached, collided = self._advance(v, w, active)
+        self.steps[active] += 1
+        timeout = active & ~reached & ~collided & (self.steps >= self.max_steps)
+        self.outcome[reached] = "reached"
+        self.outcome[collided] = "collision"
+        self.outcome[timeout] = "timeout"
+
+        all_ids = np.arange(self.num_envs)
+        self._observe_lidar(all_ids)
+        self._history = np.roll(self._history, 1, axis=1)
+        self._history[:, 0] = self._sectors
+        obs = self._observation(all_ids)
+        distance, angle = goal_features(self.pose[:, 0], self.pose[:, 1], self.pose[:, 2],
+                                        self.goal[:, 0], self.goal[:, 1])
+        reward = compute_reward(self._sectors / self.spec.max_range, distance, angle, self.twist[:, 0],
+                                self.twist[:, 1], reached, collided, self.reward_config)
+        reward = np.where(active, reward, 0.0)
+        self.episode_return += reward
+        terminated = reached | collided
+        truncated = timeout
+        done = terminated | truncated
+        info = {
+            "outcome": np.where(done, self.outcome, ""),
+            "episode": {"r": self.episode_return.copy(), "l": self.steps.copy(), "t": self.elapsed.copy(),
+                        "path_length": self.path_length.copy()},
+            "_episode": done.copy(),
+        }
+        if self.autoreset and done.any():
+            info["final_obs"] = obs.copy()
+            info["_final_obs"] = done.copy()
+            ids = np.flatnonzero(done)
+            obs[ids] = self.reset_envs(ids)
+        return obs, reward.astype(np.float32), terminated, truncated, info
+
+    def _advance(self, v: np.ndarray, w: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Integrate robot and obstacles over one control period in substeps; first event per env wins."""
+        h = self.dt / self.substeps
+        lim = self.robot
+        reached = np.zeros(self.num_envs, dtype=bool)
+        collided = np.zeros(self.num_envs, dtype=bool)
+        moving = active.copy()
+        for _ in range(self.substeps):
+            self._move_obstacles(h)
+            twist = self.twist
+            dv = v - twist[:, 0] if lim.accel_v is None else np.clip(v - twist[:, 0], -lim.accel_v * h,
+                                                                       lim.accel_v * h)
+            dw = w - twist[:, 1] if lim.accel_w is None else np.clip(w - twist[:, 1], -lim.accel_w * h,
+                                                                       lim.accel_w * h)
+            twist[moving] += np.stack([dv, dw], axis=-1)[moving]
+            new_pose = integrate_pose(self.pose, twist[:, 0], twist[:, 1], h)
+            new_odom = integrate_pose(self.odom_pose, twist[:, 0] * self._odom_error[:, 0],
+                                      twist[:, 1] * self._odom_error[:, 1], h)
+            self.path_length[moving] += np.abs(twist[moving, 0]) * h
+            self.pose[moving] = new_pose[moving]
+            self.odom_pose[moving] = new_odom[moving]
+            hit = moving & (self.clearance() < 0.0)
+            goal = moving & ~hit & (np.hypot(*(self.pose[:, :2] - self.goal).T) <= self.world.goal_tolerance)
+            collided |= hit
+            reached |= goal
+            moving &= ~(hit | goal)
+        self.twist[~active] = 0.0
+        self.twist[collided | reached] = 0.0
+        return reached, collided
+
+    def clearance(self, positions: np.ndarray | None = None) -> np.ndarray:
+        """Gap (m) between each env's robot disc (at ``positions`` (E, 2), default the pose) and anything."""
+        p = self.pose[:, :2] if positions is None else positions
+        gap = self.world.static_clearance(p)
+        if self.obstacle_radii.size:
+            moving = np.concatenate([self.obstacle_positions, np.broadcast_to(
+                self.obstacle_radii[None, :, None], (self.num_envs, self.obstacle_radii.size, 1))], axis=-1)
+            gap = np.minimum(gap, point_circle_distance(p, moving).min(axis=-1))
+        return gap - self.radius
+
+    def _move_obstacles(self, h: float) -> None:
+        """One substep of the moving discs; a disc whose next position is blocked waits and turns around."""
+        if not self.obstacle_radii.size:
+            return
+        walker = self._is_walker[None, :]
+        self._heading += RANDOM_WALK_TURN * math.sqrt(h) * self._rng.standard_normal(self._heading.shape)
+        step = self._speed * h
+        walk = self.obstacle_positions + step[..., None] * np.stack(
+            [np.cos(self._heading), np.sin(self._heading)], axis=-1)
+        arc = self._arc + self._direction * step
+        proposal = np.where(walker[..., None], walk, self._loops.position(arc))
+        r = self.obstacle_radii
+        blocked = self.world.static_clearance(proposal) < r
+        area = self._areas[None]
+        blocked |= walker & ((proposal[..., 0] < area[..., 0] + r) | (proposal[..., 1] < area[..., 1] + r)
+                             | (proposal[..., 0] > area[..., 2] - r) | (proposal[..., 1] > area[..., 3] - r))
+        both = r[:, None] + r[None, :]
+        for others in (self.obstacle_positions, proposal):
+            gap = np.linalg.norm(proposal[:, :, None, :] - others[:, None, :, :], axis=-1) - both
+            gap[:, np.arange(r.size), np.arange(r.size)] = np.inf
+            blocked |= np.any(gap < 0.0, axis=-1)
+        new = np.where(blocked[..., None], self.obstacle_positions, proposal)
+        self.obstacle_velocities = (new - self.obstacle_positions) / h
+        self.obstacle_positions = new
+        self._arc = np.where(blocked, self._arc, arc)
+        self._direction = np.where(blocked & ~walker, -self._direction, self._direction)
+        turn = blocked & walker
+        self._heading = np.where(turn, self._rng.uniform(-math.pi, math.pi, turn.shape), self._heading)
+
+    # ------------------------------------------------------------------ sensing
+    def _observe_lidar(self, ids: np.ndarray) -> None:
+        """Cast env ``ids``' beams, store their raw ranges, and abstract them into sectors."""
+        circles = self._circles(ids)
+        dist, offsets = cast_rays(self.pose[ids, :2], self.pose[ids, 2], self.beams[ids],
+                                  self.world.segments, circles, self.range_max)
+        ranges = self._corrupt(dist, offsets, ids)
+        self._store_ranges(ids, ranges, offsets)
+        for beams in np.unique(self.beams[ids]):
+            group = ids[self.beams[ids] == beams]
+            scans = np.stack([self.scan(i) for i in group])
+            self._sectors[group] = abstract_scan(scans, self.angle_min, 2.0 * math.pi / beams, self.range_min,
+                                                 self.range_max, sectors=self.spec.sectors,
+                                                 max_range=self.spec.max_range)
+
+    def _circles(self, ids: np.ndarray) -> np.ndarray:
+        static = np.broadcast_to(self.world.circles[None], (len(ids), *self.world.circles.shape))
+        if not self.obstacle_radii.size:
+            return np.ascontiguousarray(static)
+        radii = np.broadcast_to(self.obstacle_radii[None, :, None], (len(ids), self.obstacle_radii.size, 1))
+        moving = np.concatenate([self.obstacle_positions[ids], radii], axis=-1)
+        return np.concatenate([static, moving], axis=1)
+
+    def _corrupt(self, dist: np.ndarray, offsets: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """Exact distances -> raw driver ranges: noise, +inf beyond range_max, -inf too close, dropouts."""
+        counts = np.diff(offsets)
+        ranges = dist.copy()
+        noise = np.repeat(self._noise[ids], counts)
+        if np.any(noise > 0.0):
+            ranges += noise * self._rng.standard_normal(ranges.size)
+        ranges = np.where(np.isfinite(dist), np.maximum(ranges, 0.0), dist)
+        ranges[dist < self.range_min] = -np.inf
+        ranges[ranges > self.range_max] = np.inf
+        rate = np.repeat(self._dropout[ids], counts)
+        if np.any(rate > 0.0):
+            drop = self._rng.random(ranges.size) < rate
+            ranges[drop] = np.repeat(self._dropout_value[ids], counts)[drop]
+        return ranges.astype(np.float32)
+
+    def _store_ranges(self, ids: np.ndarray, ranges: np.ndarray, offsets: np.ndarray) -> None:
+        if len(ids) == self.num_envs:
+            self._ranges, self._offsets = ranges, offsets
+            return
+        parts = [self.scan(i) for i in range(self.num_envs)]
+        for k, i in enumerate(ids):
+            parts[i] = ranges[offsets[k]:offsets[k + 1]]
+        self._offsets = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
+        self._ranges = np.concatenate(parts) if parts else ranges
+
+    def _observation(self, ids: np.ndarray) -> np.ndarray:
+        delayed = self._history[ids, self._latency[ids]]
+        distance, angle = goal_features(self.odom_pose[ids, 0], self.odom_pose[ids, 1], self.odom_pose[ids, 2],
+                                        self.goal[ids, 0], self.goal[ids, 1])
+        return normalize_observation(delayed, distance, angle, self.spec)
+
+    def close(self) -> None:
+        """Nothing to release; present for Gymnasium compatibility."""
+
+
+class NavEnv(gym.Env):
+    """One navigation episode as a Gymnasium env (``iltd3_nav/Nav-v0``); ``info`` carries raw scan and pose."""
+
+    metadata: ClassVar[dict] = {"render_modes": []}
+
+    def __init__(self, world: World | str = "train-1", beams: int = 1800, **kwargs) -> None:
+        kwargs.setdefault("autoreset", False)
+        self.vec = VecNavEnv(world, 1, beams, **kwargs)
+        self.observation_space = self.vec.single_observation_space
+        self.action_space = self.vec.single_action_space
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        run = (options or {}).get("run")
+        obs, _ = self.vec.reset(seed=seed, options=None if run is None else {"runs": [run]})
+        return obs[0], self._info()
+
+    def step(self, action):
+        obs, reward, terminated, truncated, _ = self.vec.step(np.asarray(action)[None])
+        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._info()
+
+    def _info(self) -> dict:
+        v = self.vec
+        return {"scan": v.scan(0).copy(), "pose": v.pose[0].copy(), "odom_pose": v.odom_pose[0].copy(),
+                "twist": v.twist[0].copy(), "goal": v.goal[0].copy(), "outcome": v.outcome[0]}
+
