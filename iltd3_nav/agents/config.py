@@ -26,6 +26,12 @@ class AgentConfig:
     noise_clip: float = 0.5
     policy_delay: int = 2
     # Left open by the paper: our choices.
+    reward_scale: float = 0.01
+    """Rewards (+2500 / -2000 at episode ends) are scaled for the critics so Q stays O(10) under smooth L1."""
+    learning_starts: int = 2000
+    """Transitions collected before the first update: uniform random actions, or IL-TD3's IL actor + noise."""
+    updates_per_step: float = 0.25
+    """Gradient updates per collected transition (a 2-core budget; CleanRL uses 1)."""
     history: int = 4
     hidden: tuple[int, ...] = (128, 128)
     lstm_hidden: int = 64

@@ -1,0 +1,92 @@
+"""Imitation learning: behaviour cloning of expert (state, action) pairs with a feed-forward actor, MSE loss.
+
+This is the paper's L(theta) = mean ||pi_theta(s) - a_expert||^2 minimised by gradient descent (Adam here).
+Demonstrations come from the simulator's privileged expert driving the vectorised env. While recording, the
+executed action may be perturbed by Gaussian noise (``execute_noise``) while the expert's clean action is the
+label (DART, Laskey et al. 2017): the clone then also sees states slightly off the expert's path and learns to
+recover from them, which plain cloning of perfect runs never shows it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn import functional
+from tqdm import tqdm
+
+from iltd3_nav.agents.config import AgentConfig, network_configs
+from iltd3_nav.models import Actor
+
+
+@dataclass
+class Demonstrations:
+    """Expert rollouts in vector-step layout (T, E, ...), so they can also seed a replay buffer in order."""
+
+    obs: np.ndarray
+    action: np.ndarray
+    """The expert's (label) action; ``executed`` is what the env was stepped with."""
+    executed: np.ndarray
+    reward: np.ndarray
+    next_obs: np.ndarray
+    terminated: np.ndarray
+    episode_step: np.ndarray
+    outcomes: list[str]
+
+    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Flat (state, expert action) pairs for cloning."""
+        return self.obs.reshape(-1, self.obs.shape[-1]), self.action.reshape(-1, self.action.shape[-1])
+
+
+def collect_demonstrations(controller, env, steps: int, *, execute_noise: float = 0.0, seed: int = 0,
+                           progress: bool = True) -> Demonstrations:
+    """Drive ``env`` (an autoresetting VecNavEnv) with ``controller`` (the evaluation Controller protocol)."""
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    controller.reset(env)
+    episode_step = np.zeros(env.num_envs, np.int64)
+    record: dict[str, list] = {k: [] for k in ("obs", "action", "executed", "reward", "next_obs", "terminated",
+                                               "episode_step")}
+    outcomes: list[str] = []
+    for _ in tqdm(range(steps), desc="expert demonstrations", unit="step", disable=not progress):
+        action = np.asarray(controller.act(obs, env), dtype=np.float32)
+        executed = np.clip(action + rng.normal(0.0, execute_noise, action.shape), -1, 1).astype(np.float32)
+        next_obs, reward, terminated, truncated, info = env.step(executed)
+        done = terminated | truncated
+        final = next_obs.copy()
+        if "final_obs" in info:
+            final[info["_final_obs"]] = info["final_obs"][info["_final_obs"]]
+        for key, value in (("obs", obs), ("action", action), ("executed", executed), ("reward", reward),
+                           ("next_obs", final), ("terminated", terminated), ("episode_step", episode_step)):
+            record[key].append(np.array(value))
+        outcomes += [str(o) for o in info["outcome"][done]]
+        episode_step = np.where(done, 0, episode_step + 1)
+        obs = next_obs
+    return Demonstrations(**{k: np.stack(v) for k, v in record.items()}, outcomes=outcomes)
+
+
+def train_bc(states: np.ndarray, actions: np.ndarray, config: AgentConfig | None = None, *, seed: int = 0,
+             progress: bool = True) -> tuple[Actor, list[float]]:
+    """Fit a feed-forward actor to (state, action) pairs by MSE; returns it and the mean loss of each epoch."""
+    config = config or AgentConfig(algorithm="il")
+    torch.manual_seed(seed)
+    actor = Actor(network_configs("il", hidden=config.hidden)["il_actor"])
+    optimizer = torch.optim.Adam(actor.parameters(), lr=config.bc_lr)
+    x = torch.as_tensor(states, dtype=torch.float32)[:, None]
+    y = torch.as_tensor(actions, dtype=torch.float32)
+    valid = torch.ones(len(x), 1, dtype=torch.bool)
+    generator = torch.Generator().manual_seed(seed)
+    losses = []
+    for _ in tqdm(range(config.bc_epochs), desc="behaviour cloning", unit="epoch", disable=not progress):
+        order = torch.randperm(len(x), generator=generator)
+        total = 0.0
+        for start in range(0, len(x), config.bc_batch_size):
+            idx = order[start:start + config.bc_batch_size]
+            loss = functional.mse_loss(actor(x[idx], valid[idx]), y[idx])
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            total += float(loss) * len(idx)
+        losses.append(total / len(x))
+    return actor.eval(), losses

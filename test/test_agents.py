@@ -1,0 +1,171 @@
+"""Agents: replay windows respect episodes, the TD3 target on a hand-made batch, IL-TD3 selection, smoke runs."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from iltd3_nav.agents.bc import train_bc
+from iltd3_nav.agents.config import AgentConfig
+from iltd3_nav.agents.replay import Batch, HistoryWindow, ReplayBuffer
+from iltd3_nav.agents.td3 import ActorCritic
+from iltd3_nav.models import Actor, NetworkConfig
+
+SMALL = {"hidden": (32, 32), "lstm_hidden": 8, "history": 3, "learning_starts": 0}
+
+
+def fill(buffer: ReplayBuffer, steps: int, episode_length: int) -> None:
+    """obs[e, t] = [serial, env, step in episode, ...]: windows can then be checked by value."""
+    for serial in range(steps):
+        step = serial % episode_length
+        obs = np.zeros((buffer.num_envs, 38), np.float32)
+        obs[:, 0], obs[:, 1], obs[:, 2] = serial, np.arange(buffer.num_envs), step
+        next_obs = obs.copy()
+        next_obs[:, 0] += 0.5  # marks "the next state of serial"
+        done = np.full(buffer.num_envs, step == episode_length - 1)
+        buffer.add(obs, np.zeros((buffer.num_envs, 2)), np.ones(buffer.num_envs), next_obs, done,
+                   np.full(buffer.num_envs, step))
+
+
+def test_windows_stop_at_episode_starts_and_overwritten_slots():
+    buffer = ReplayBuffer(num_envs=2, capacity=20, obs_dim=38, act_dim=2, history=4, seed=0)
+    fill(buffer, steps=13, episode_length=5)  # 10 slots per env; serials 3..12 kept
+    assert len(buffer) == 20
+    env, pos = np.array([0, 1, 0, 1]), np.array([12 % 10, 7 % 10, 11 % 10, 3 % 10])
+    seq, valid, next_seq = buffer.windows(env, pos)
+    assert seq.shape == (4, 4, 38) and valid.shape == (4, 4)
+    # serial 12 is step 2 of its episode (started at 10): 3 valid steps, serials 10..12.
+    assert valid[0].tolist() == [False, True, True, True] and seq[0, 1:, 0].tolist() == [10, 11, 12]
+    # serial 7 is step 2 (episode started at 5).
+    assert valid[1].tolist() == [False, True, True, True] and seq[1, 1:, 0].tolist() == [5, 6, 7]
+    # serial 11 is step 1.
+    assert valid[2].tolist() == [False, False, True, True]
+    # serial 3 is step 3 of the episode from 0, but serials 0..2 were overwritten: only itself is valid.
+    assert valid[3].tolist() == [False, False, False, True] and seq[3, -1, 0] == 3
+    assert (seq[:, :, 1] == env[:, None]).all(), "windows never mix envs"
+    assert np.allclose(next_seq[:, -1, 0], seq[:, -1, 0] + 0.5) and np.allclose(next_seq[:, :-1], seq[:, 1:])
+    batch = buffer.sample(16)
+    assert batch.seq.shape == (16, 4, 38) and batch.next_valid[:, -1].all()
+    assert (batch.valid[:, -1]).all() and batch.action.shape == (16, 2) and batch.reward.shape == (16,)
+
+
+def test_history_window_matches_what_the_buffer_rebuilds():
+    window = HistoryWindow(num_envs=1, history=3, obs_dim=38)
+    buffer = ReplayBuffer(1, 50, 38, 2, history=3)
+    rng = np.random.default_rng(0)
+    step = 0
+    for t in range(12):
+        obs = rng.standard_normal((1, 38)).astype(np.float32)
+        window.push(obs, new_episode=np.array([step == 0]))
+        buffer.add(obs, np.zeros((1, 2)), np.zeros(1), obs, np.array([step == 4]), np.array([step]))
+        seq, valid, _ = buffer.windows(np.array([0]), np.array([t]))
+        np.testing.assert_array_equal(window.valid, valid)
+        np.testing.assert_array_equal(window.seq[window.valid], seq[valid])
+        step = 0 if step == 4 else step + 1
+
+
+class Constant(nn.Module):
+    """Stand-in critic returning a fixed Q per call and recording the actions it scored."""
+
+    def __init__(self, value: float) -> None:
+        super().__init__()
+        self.value, self.seen = value, []
+
+    def forward(self, seq, valid, action):
+        self.seen.append(action.clone())
+        return torch.full((len(action),), self.value)
+
+
+def hand_batch() -> Batch:
+    seq = torch.zeros(3, 1, 38)
+    valid = torch.ones(3, 1, dtype=torch.bool)
+    return Batch(seq, valid, torch.zeros(3, 2), torch.tensor([100.0, -200.0, 0.0]), seq, valid,
+                 torch.tensor([0.0, 1.0, 0.0]))
+
+
+def test_td3_target_on_a_hand_made_batch():
+    agent = ActorCritic(AgentConfig(algorithm="td3", policy_noise=10.0, noise_clip=0.5, reward_scale=0.01,
+                                    **SMALL))
+    agent.critic_targets = nn.ModuleList([Constant(4.0), Constant(2.5)])
+    agent.actor_target = type("Zero", (nn.Module,), {"forward": lambda self, s, v: torch.zeros(len(s), 2)})()
+    y = agent.td_target(hand_batch())
+    # y = 0.01 r + 0.99 (1 - terminated) min(4.0, 2.5)
+    torch.testing.assert_close(y, torch.tensor([1.0 + 0.99 * 2.5, -2.0, 0.99 * 2.5]))
+    smoothed = agent.critic_targets[0].seen[0]
+    assert smoothed.abs().max() <= 0.5 + 1e-6 and smoothed.abs().min() > 0, "noise is clipped, not absent"
+
+
+def test_ddpg_target_uses_one_critic_and_no_smoothing():
+    agent = ActorCritic(AgentConfig(algorithm="ddpg", reward_scale=1.0, **SMALL))
+    assert len(agent.critics) == 1
+    agent.critic_targets = nn.ModuleList([Constant(3.0)])
+    y = agent.td_target(hand_batch())
+    torch.testing.assert_close(y, torch.tensor([100.0 + 0.99 * 3.0, -200.0, 0.99 * 3.0]))
+    torch.testing.assert_close(agent.critic_targets[0].seen[0], agent.actor_target(hand_batch().next_seq,
+                                                                                   hand_batch().next_valid))
+
+
+class Preference(nn.Module):
+    """Q = -|a - target|^2: prefers actions near ``target``."""
+
+    def __init__(self, target) -> None:
+        super().__init__()
+        self.target = torch.tensor(target)
+
+    def forward(self, seq, valid, action):
+        return -((action - self.target) ** 2).sum(-1)
+
+
+def test_il_td3_executes_the_higher_q_proposal():
+    torch.manual_seed(0)
+    il = Actor(NetworkConfig(hidden=(32, 32)))
+    agent = ActorCritic(AgentConfig(algorithm="il-td3", **SMALL), il_actor=il)
+    seq, valid = torch.randn(64, 3, 38), torch.ones(64, 3, dtype=torch.bool)
+    il_action = il(seq[:, -1:], valid[:, -1:]).detach()
+    rl_action = agent.actor(seq, valid).detach()
+    agent.critics[0] = Preference([0.0, 0.0])
+    action, use_il = agent.propose(seq, valid)
+    expect_il = (il_action ** 2).sum(-1) <= (rl_action ** 2).sum(-1)
+    assert torch.equal(use_il, expect_il)
+    assert 0 < int(use_il.sum()) < 64, "random networks: each proposer should win somewhere"
+    torch.testing.assert_close(action, torch.where(expect_il[:, None], il_action, rl_action))
+
+
+@pytest.mark.parametrize("algorithm", ["ddpg", "td3", "td3-lstm", "il-td3"])
+def test_smoke_updates_keep_losses_finite_and_delay_the_actor(algorithm):
+    torch.manual_seed(0)
+    config = AgentConfig(algorithm=algorithm, batch_size=16, **SMALL)
+    il = Actor(NetworkConfig(hidden=(32, 32))) if algorithm == "il-td3" else None
+    agent = ActorCritic(config, il_actor=il)
+    buffer = ReplayBuffer(2, 400, 38, 2, history=config.window, seed=0)
+    rng = np.random.default_rng(0)
+    window = HistoryWindow(2, config.window, 38)
+    obs, step = rng.uniform(-1, 1, (2, 38)).astype(np.float32), np.zeros(2, np.int64)
+    window.push(obs, np.ones(2, bool))
+    stats = []
+    for _ in range(300):
+        action, _ = agent.explore(*window.tensors(), rng)
+        assert action.shape == (2, 2) and np.abs(action).max() <= 1
+        next_obs = np.clip(obs + 0.1 * rng.standard_normal(obs.shape), -1, 1).astype(np.float32)
+        done = rng.random(2) < 0.05
+        buffer.add(obs, action, rng.normal(size=2), next_obs, done, step)
+        step = np.where(done, 0, step + 1)
+        obs = np.where(done[:, None], rng.uniform(-1, 1, obs.shape), next_obs).astype(np.float32)
+        window.push(obs, done)
+        stats.append(agent.update(buffer.sample(config.batch_size)))
+    assert all(np.isfinite(s["critic_loss"]) and np.isfinite(s["q"]) for s in stats)
+    actor_steps = sum(np.isfinite(s["actor_loss"]) for s in stats)
+    assert actor_steps == (300 if algorithm == "ddpg" else 150)
+
+
+def test_behaviour_cloning_fits_a_known_policy():
+    rng = np.random.default_rng(0)
+    states = rng.uniform(-1, 1, (2000, 38)).astype(np.float32)
+    actions = np.tanh(states[:, :2] * 1.5 - states[:, 36:38]).astype(np.float32)
+    actor, losses = train_bc(states, actions, AgentConfig(algorithm="il", bc_epochs=15, hidden=(64, 64)),
+                             progress=False)
+    assert losses[-1] < 0.1 * losses[0] and losses[-1] < 0.01
+    held_out = rng.uniform(-1, 1, (500, 38)).astype(np.float32)
+    predicted = actor(torch.as_tensor(held_out)[:, None], torch.ones(500, 1, dtype=torch.bool)).detach().numpy()
+    truth = np.tanh(held_out[:, :2] * 1.5 - held_out[:, 36:38])
+    assert np.abs(predicted - truth).mean() < 0.1
