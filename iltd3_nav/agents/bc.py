@@ -87,6 +87,6 @@ def train_bc(states: np.ndarray, actions: np.ndarray, config: AgentConfig | None
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-            total += float(loss) * len(idx)
+            total += loss.item() * len(idx)
         losses.append(total / len(x))
     return actor.eval(), losses
