@@ -18,8 +18,9 @@ import contextlib
 import io
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import yaml
@@ -83,11 +84,17 @@ class TopicInfo:
     schema: str | None = None
 
 
-def _schema_and_hash(type_name: str) -> tuple[str, str]:
-    """ros2msg definition and RIHS01 hash of a standard type; empty strings for unknown types."""
+@lru_cache(maxsize=1)
+def jazzy_store():
+    """rosbags' type store of the standard ROS 2 Jazzy messages (schemas, hashes, CDR (de)serialisation)."""
     from rosbags.typesys import Stores, get_typestore
 
-    store = get_typestore(Stores.ROS2_JAZZY)
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _schema_and_hash(type_name: str) -> tuple[str, str]:
+    """ros2msg definition and RIHS01 hash of a standard type; empty strings for unknown types."""
+    store = jazzy_store()
     try:
         return store.generate_msgdef(type_name, ros_version=2)[0], store.hash_rihs01(type_name)
     except Exception:  # rosbags raises several types for unknown names; a custom type just has no schema
@@ -375,3 +382,80 @@ def iter_topic_messages(contents: McapContents, topics: set[str] | None = None
         if channel is None or (topics is not None and channel.topic not in topics):
             continue
         yield channel, contents.schemas.get(channel.schema_id), message
+
+
+def write_bag(path: str | os.PathLike, messages: Iterable[tuple[str, str, int, object]], **writer_options) -> Path:
+    """Serialize (topic, type, log_time_ns, message) tuples into a new bag: for fixtures and benches.
+
+    Messages are rosbags objects (see ``make_scan`` ...); the recording hot path never comes here.
+    """
+    store = jazzy_store()
+    with BagWriter(path, **writer_options) as writer:
+        ids: dict[str, int] = {}
+        for topic, type_name, log_time, message in messages:
+            if topic not in ids:
+                ids[topic] = writer.add_topic(TopicInfo(topic, type_name, (qos_profile(),)))
+            writer.write(ids[topic], log_time, store.serialize_cdr(message, type_name))
+    return Path(path)
+
+
+def ros_types() -> dict[str, type]:
+    """rosbags' Jazzy message classes by ``pkg/msg/Type`` name, to build messages for ``write_bag``."""
+    return jazzy_store().types
+
+
+def _header(t_ns: int, frame: str):
+    types = ros_types()
+    stamp = types["builtin_interfaces/msg/Time"](sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
+    return types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
+
+
+def make_scan(t_ns: int, ranges, angle_min: float, angle_increment: float, range_min: float = 0.1,
+              range_max: float = 10.0, frame: str = "laser") -> tuple[str, object]:
+    """(type, message) of a LaserScan for ``write_bag``."""
+    import numpy as np
+
+    ranges = np.asarray(ranges, dtype=np.float32)
+    msg = ros_types()["sensor_msgs/msg/LaserScan"](
+        header=_header(t_ns, frame), angle_min=angle_min,
+        angle_max=angle_min + angle_increment * (len(ranges) - 1), angle_increment=angle_increment,
+        time_increment=0.0, scan_time=0.1, range_min=range_min, range_max=range_max, ranges=ranges,
+        intensities=np.zeros(0, dtype=np.float32))
+    return "sensor_msgs/msg/LaserScan", msg
+
+
+def make_odom(t_ns: int, x: float, y: float, yaw: float, v: float = 0.0, w: float = 0.0) -> tuple[str, object]:
+    """(type, message) of an Odometry in frame odom -> base_link."""
+    import math
+
+    import numpy as np
+
+    t = ros_types()
+    pose = t["geometry_msgs/msg/Pose"](
+        position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+        orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
+    twist = make_twist(v, w)[1]
+    msg = t["nav_msgs/msg/Odometry"](
+        header=_header(t_ns, "odom"), child_frame_id="base_link",
+        pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+        twist=t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)))
+    return "nav_msgs/msg/Odometry", msg
+
+
+def make_twist(v: float, w: float) -> tuple[str, object]:
+    t = ros_types()
+    vector = t["geometry_msgs/msg/Vector3"]
+    return "geometry_msgs/msg/Twist", t["geometry_msgs/msg/Twist"](
+        linear=vector(x=v, y=0.0, z=0.0), angular=vector(x=0.0, y=0.0, z=w))
+
+
+def make_goal(t_ns: int, x: float, y: float, frame: str = "odom") -> tuple[str, object]:
+    t = ros_types()
+    pose = t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                                       orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))
+    return "geometry_msgs/msg/PoseStamped", t["geometry_msgs/msg/PoseStamped"](header=_header(t_ns, frame),
+                                                                             pose=pose)
+
+
+def make_string(text: str) -> tuple[str, object]:
+    return "std_msgs/msg/String", ros_types()["std_msgs/msg/String"](data=text)

@@ -1,0 +1,632 @@
+"""Bags -> imitation-learning arrays: ``iltd3 dataset BAG... -o data.npz`` and ``load_dataset``.
+
+Each LaserScan becomes one sample. Everything is aligned on the bag's receive (log) times, the one clock
+every topic shares (Twist has no header; robot and recorder clocks may differ):
+- pose: the odometry linearly interpolated at the scan's time (yaw unwrapped first); scans outside the
+  odometry's span or in a gap longer than ``max_odom_gap`` are dropped;
+- action: the command in effect, i.e. the last /cmd_vel (Twist or TwistStamped) received before the scan;
+  keyboard teleop publishes only on key presses, so a command holds until the next one unless
+  ``command_timeout`` > 0 makes it expire to a stop (a driver watchdog);
+- observation: ``perception.abstract_scan`` + ``normalize_observation``, the code the robot runs.
+
+Episodes (a drive from a start to a goal): a /goal_pose message starts one; the next goal, reaching the goal
+(within ``goal_tolerance``) or an /episode ``end ...`` message ends it; an /episode ``start`` without a goal
+starts one whose goal is where it ends. A bag without goals uses hindsight goals: the pose where the drive
+ended, per bag or per ``hindsight_segment`` seconds. ``drop_stationary`` removes stretches of at least
+``stationary_time`` s in which the command is zero and the robot does not move (the episode is split there
+so no history spans the cut). Commands outside the action limits (e.g. reversing) are clipped and counted.
+
+Bags: rosbag2 MCAP and sqlite3 directories and ROS 1 ``.bag`` files via rosbags' AnyReader; bare ``.mcap``
+files and MCAP bags AnyReader rejects (a killed recording without summary, damage) are read chunk by chunk
+with ``bagio.read_mcap`` and a warning. Topics of other or unknown types are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from iltd3_nav.bagio import BagError, jazzy_store, read_mcap
+from iltd3_nav.perception import (
+    ObservationSpec,
+    ScanError,
+    abstract_scan,
+    goal_features,
+    normalize_observation,
+    wrap_angle,
+)
+from iltd3_nav.sim.robot import ActionLimits
+
+FORMAT_VERSION = 1
+SCAN_TYPE = "sensor_msgs/msg/LaserScan"
+ODOM_TYPE = "nav_msgs/msg/Odometry"
+COMMAND_TYPES = ("geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped")
+GOAL_TYPE = "geometry_msgs/msg/PoseStamped"
+MARK_TYPE = "std_msgs/msg/String"
+
+
+class DatasetError(ValueError):
+    """A bag or dataset file that cannot be used; the message names the file."""
+
+
+@dataclass(frozen=True)
+class ExtractOptions:
+    """How bags become samples; every field is also an ``iltd3 dataset`` flag."""
+
+    scan_topic: str = "/scan"
+    odom_topic: str = "/odom"
+    cmd_topic: str = "/cmd_vel"
+    goal_topic: str = "/goal_pose"
+    episode_topic: str = "/episode"
+    spec: ObservationSpec = field(default_factory=ObservationSpec)
+    limits: ActionLimits = field(default_factory=ActionLimits)
+    yaw_offset: float = 0.0
+    zero_means: str = "invalid"
+    above_max_means: str = "no_return"
+    goal_tolerance: float = 0.3
+    hindsight_segment: float = 0.0
+    command_timeout: float = 0.0
+    max_odom_gap: float = 0.5
+    drop_stationary: bool = False
+    stationary_time: float = 1.0
+    stationary_speed: float = 0.01
+    stationary_turn: float = 0.02
+    min_episode_steps: int = 2
+
+    def to_dict(self) -> dict:
+        data = {f.name: getattr(self, f.name) for f in fields(self)}
+        return {**data, "spec": self.spec.to_dict(), "limits": self.limits.to_dict()}
+
+
+@dataclass
+class Report:
+    """What extraction kept and dropped, per reason, plus warnings (damaged bags, skipped topics)."""
+
+    scans: int = 0
+    kept: int = 0
+    episodes: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    clipped_commands: int = 0
+    goal_mode: dict[str, str] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+    def drop(self, reason: str, count: int) -> None:
+        if count:
+            self.dropped[reason] = self.dropped.get(reason, 0) + int(count)
+
+    def merge(self, other: Report) -> None:
+        self.scans += other.scans
+        self.kept += other.kept
+        self.episodes += other.episodes
+        self.clipped_commands += other.clipped_commands
+        for reason, count in other.dropped.items():
+            self.drop(reason, count)
+        self.goal_mode.update(other.goal_mode)
+        self.warnings += other.warnings
+
+    def summary(self) -> str:
+        lines = [f"scans read: {self.scans}, kept: {self.kept} in {self.episodes} episodes"]
+        lines += [f"  dropped ({reason}): {count}" for reason, count in sorted(self.dropped.items())]
+        if self.clipped_commands:
+            lines.append(f"  commands clipped to the action limits: {self.clipped_commands}")
+        lines += [f"  {bag}: {mode}" for bag, mode in self.goal_mode.items()]
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+
+@dataclass
+class Dataset:
+    """Training arrays, one row per kept scan, episodes contiguous and in time order.
+
+    obs (N, spec.size) float32 normalised; actions (N, 2) float32 normalised (``ActionLimits.to_normalized``);
+    episode_starts (N,) bool, True at each episode's first row; episode_ids (N,) int64; times (N,) s;
+    poses (N, 3) odom x, y, yaw; goals (N, 2); commands (N, 2) v, w in SI as recorded (before clipping).
+    """
+
+    obs: np.ndarray
+    actions: np.ndarray
+    episode_starts: np.ndarray
+    episode_ids: np.ndarray
+    times: np.ndarray
+    poses: np.ndarray
+    goals: np.ndarray
+    commands: np.ndarray
+    metadata: dict
+
+    ARRAYS = ("obs", "actions", "episode_starts", "episode_ids", "times", "poses", "goals", "commands")
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.episode_starts.sum())
+
+    def save(self, path: str | os.PathLike) -> Path:
+        path = Path(path)
+        np.savez_compressed(path, **{k: getattr(self, k) for k in self.ARRAYS},
+                            metadata=np.array(json.dumps(self.metadata)))
+        return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Dataset:
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in cls.ARRAYS}
+                metadata = json.loads(str(data["metadata"]))
+        except (OSError, KeyError, ValueError) as err:
+            raise DatasetError(f"{path} is not a dataset written by `iltd3 dataset`: {err}") from err
+        if metadata.get("format_version") != FORMAT_VERSION:
+            raise DatasetError(f"{path}: unknown dataset format_version {metadata.get('format_version')!r}")
+        return cls(**arrays, metadata=metadata)
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[Dataset], metadata: dict) -> Dataset:
+        offsets = np.cumsum([0] + [p.num_episodes for p in parts[:-1]])
+        arrays = {k: np.concatenate([getattr(p, k) for p in parts]) for k in cls.ARRAYS if k != "episode_ids"}
+        ids = np.concatenate([p.episode_ids + o for p, o in zip(parts, offsets, strict=True)])
+        return cls(**arrays, episode_ids=ids.astype(np.int64), metadata=metadata)
+
+
+# -- reading bags -----------------------------------------------------------------------------------
+
+
+@dataclass
+class Streams:
+    """The messages extraction needs from one bag, as arrays over receive time (seconds)."""
+
+    scan_t: list[float] = field(default_factory=list)
+    scan_ranges: list[np.ndarray] = field(default_factory=list)
+    scan_geometry: list[tuple[float, float, float, float]] = field(default_factory=list)
+    odom: list[tuple[float, float, float, float]] = field(default_factory=list)
+    cmds: list[tuple[float, float, float]] = field(default_factory=list)
+    goals: list[tuple[float, float, float]] = field(default_factory=list)
+    marks: list[tuple[float, str]] = field(default_factory=list)
+
+
+def _yaw(q) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _topic_roles(options: ExtractOptions) -> dict[str, tuple[str, tuple[str, ...]]]:
+    return {
+        options.scan_topic: ("scan", (SCAN_TYPE,)),
+        options.odom_topic: ("odom", (ODOM_TYPE,)),
+        options.cmd_topic: ("cmd", COMMAND_TYPES),
+        options.goal_topic: ("goal", (GOAL_TYPE,)),
+        options.episode_topic: ("mark", (MARK_TYPE,)),
+    }
+
+
+def _add(streams: Streams, role: str, t: float, msg) -> None:
+    if role == "scan":
+        streams.scan_t.append(t)
+        streams.scan_ranges.append(np.asarray(msg.ranges, dtype=np.float32))
+        streams.scan_geometry.append((float(msg.angle_min), float(msg.angle_increment),
+                                      float(msg.range_min), float(msg.range_max)))
+    elif role == "odom":
+        pose = msg.pose.pose
+        streams.odom.append((t, pose.position.x, pose.position.y, _yaw(pose.orientation)))
+    elif role == "cmd":
+        twist = getattr(msg, "twist", msg)  # TwistStamped wraps a Twist
+        streams.cmds.append((t, twist.linear.x, twist.angular.z))
+    elif role == "goal":
+        streams.goals.append((t, msg.pose.position.x, msg.pose.position.y))
+    else:
+        streams.marks.append((t, str(msg.data).strip().lower()))
+
+
+def _mcap_files(path: Path) -> list[Path]:
+    if path.is_file():
+        return [path] if path.suffix == ".mcap" else []
+    return sorted(path.glob("*.mcap"), key=lambda p: (len(p.stem), p.stem))  # name_2 before name_10
+
+
+def read_bag(path: str | os.PathLike, options: ExtractOptions, report: Report) -> Streams:
+    """The scan, odom, command, goal and episode messages of one bag; warnings go to ``report``."""
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f"{path}: no such bag")
+    roles = _topic_roles(options)
+    store = jazzy_store()
+    streams = Streams()
+    if not (path.is_file() and path.suffix == ".mcap"):
+        from rosbags.highlevel import AnyReader
+
+        try:
+            with AnyReader([path], default_typestore=store) as reader:
+                connections = _usable(path, [(c.topic, c.msgtype) for c in reader.connections], roles, report)
+                wanted = [c for c in reader.connections if (c.topic, c.msgtype) in connections]
+                for conn, stamp, raw in reader.messages(connections=wanted):
+                    _add(streams, roles[conn.topic][0], stamp * 1e-9, reader.deserialize(raw, conn.msgtype))
+            return streams
+        except Exception as err:  # rosbags raises many types for damaged bags; all mean "cannot read"
+            if path.suffix == ".bag":
+                return _read_ros1_standard_types(path, roles, err, report)
+            files = _mcap_files(path)
+            if not files:
+                raise DatasetError(f"{path}: cannot read bag: {err}") from err
+            report.warnings.append(f"{path}: {err}; reading its MCAP chunks directly")
+            streams = Streams()
+    for k, file in enumerate(_mcap_files(path)):
+        _read_mcap_file(file, roles, store, streams, report, later_split=k > 0)
+    return streams
+
+
+def _read_ros1_standard_types(path: Path, roles: dict, cause: Exception, report: Report) -> Streams:
+    """A ROS 1 bag whose embedded definitions rosbags cannot resolve (e.g. 2010's ``roslib/Header``):
+    decode with the standard Noetic definitions, which have the same wire layout."""
+    from rosbags.rosbag1 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store, streams = get_typestore(Stores.ROS1_NOETIC), Streams()
+    try:
+        with Reader(path) as reader:
+            usable = _usable(path, [(c.topic, c.msgtype) for c in reader.connections], roles, report)
+            wanted = [c for c in reader.connections if (c.topic, c.msgtype) in usable]
+            for conn, stamp, raw in reader.messages(connections=wanted):
+                _add(streams, roles[conn.topic][0], stamp * 1e-9, store.deserialize_ros1(raw, conn.msgtype))
+    except Exception as err:  # damaged beyond that too
+        raise DatasetError(f"{path}: cannot read bag: {cause}; with standard ROS 1 types: {err}") from err
+    report.warnings.append(f"{path}: {cause}; decoded with the standard ROS 1 Noetic message definitions")
+    return streams
+
+
+def _read_mcap_file(file: Path, roles: dict, store, streams: Streams, report: Report, *,
+                    later_split: bool = False) -> None:
+    try:
+        contents = read_mcap(file)
+    except BagError as err:
+        if later_split and file.stat().st_size == 0:
+            report.warnings.append(f"{file}: empty split file (recording stopped right after a split)")
+            return
+        raise DatasetError(str(err)) from err
+    if contents.problem:
+        if not contents.messages:
+            raise DatasetError(f"{file} is damaged and has no readable messages ({contents.problem})")
+        report.warnings.append(f"{file}: {contents.problem}; using the readable part")
+    channels = {c.id: (c.topic, contents.schemas[c.schema_id].name if c.schema_id in contents.schemas else "")
+                for c in contents.channels.values() if c.message_encoding == "cdr"}
+    usable = _usable(file, list(set(channels.values())), roles, report)
+    for message in contents.messages:
+        topic_type = channels.get(message.channel_id)
+        if topic_type in usable:
+            try:
+                msg = store.deserialize_cdr(message.data, topic_type[1])
+            except Exception as err:  # a corrupt payload inside an intact chunk: skip that message only
+                report.warnings.append(f"{file}: undecodable {topic_type[0]} message skipped ({err})")
+                continue
+            _add(streams, roles[topic_type[0]][0], message.log_time * 1e-9, msg)
+
+
+def _usable(path: Path, topic_types: Iterable[tuple[str, str]], roles: dict, report: Report) -> set:
+    """Topics extraction can use; a known topic with an unexpected type is skipped with a warning."""
+    usable = set()
+    for topic, msgtype in topic_types:
+        if topic not in roles:
+            continue
+        if msgtype in roles[topic][1]:
+            usable.add((topic, msgtype))
+        else:
+            report.warnings.append(f"{path}: skipping {topic}: type {msgtype or 'unknown'} "
+                                   f"(expected {' or '.join(roles[topic][1])})")
+    return usable
+
+
+# -- alignment, episodes, observations ---------------------------------------------------------------
+
+
+def _interpolate_odom(t: np.ndarray, odom: np.ndarray, max_gap: float) -> tuple[np.ndarray, np.ndarray]:
+    """Poses (len(t), 3) interpolated at ``t`` and a mask of the scans odometry covers."""
+    if len(odom) < 2:
+        return np.zeros((len(t), 3)), np.zeros(len(t), dtype=bool)
+    order = np.argsort(odom[:, 0], kind="stable")
+    ot, ox, oy, oyaw = odom[order].T
+    yaw = np.unwrap(oyaw)
+    right = np.clip(np.searchsorted(ot, t), 1, len(ot) - 1)
+    gap = ot[right] - ot[right - 1]
+    ok = (t >= ot[0]) & (t <= ot[-1]) & (gap <= max_gap)
+    poses = np.stack([np.interp(t, ot, ox), np.interp(t, ot, oy), np.interp(t, ot, yaw)], axis=-1)
+    poses[:, 2] = wrap_angle(poses[:, 2])
+    return poses, ok
+
+
+def _commands_in_effect(t: np.ndarray, cmds: np.ndarray, timeout: float) -> tuple[np.ndarray, np.ndarray]:
+    """(v, w) of the last command received before each scan, and a mask of scans that have one."""
+    if len(cmds) == 0:
+        return np.zeros((len(t), 2)), np.zeros(len(t), dtype=bool)
+    cmds = cmds[np.argsort(cmds[:, 0], kind="stable")]
+    index = np.searchsorted(cmds[:, 0], t, side="right") - 1
+    has = index >= 0
+    out = cmds[np.maximum(index, 0), 1:3].copy()
+    if timeout > 0:
+        out[has & (t - cmds[np.maximum(index, 0), 0] > timeout)] = 0.0
+    return out, has
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) index ranges where ``mask`` is True."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
+
+
+def _episodes(t: np.ndarray, poses: np.ndarray, valid: np.ndarray, streams: Streams, options: ExtractOptions,
+              report: Report, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Episode id per scan (-1: in no episode) and the goal per scan, from goals, marks or hindsight."""
+    episode = np.full(len(t), -1, dtype=np.int64)
+    goals = np.full((len(t), 2), np.nan)
+    events = sorted([(g[0], "goal", (g[1], g[2])) for g in streams.goals]
+                    + [(m[0], m[1].split()[0] if m[1] else "", None) for m in streams.marks])
+    if not events:
+        report.goal_mode[name] = "no goals: hindsight goals (pose where the drive ended)"
+        segment = options.hindsight_segment
+        if segment > 0 and len(t):
+            episode[:] = ((t - t[0]) // segment).astype(np.int64)
+        else:
+            episode[:] = 0
+    else:
+        report.goal_mode[name] = f"{len(streams.goals)} goals, {len(streams.marks)} episode marks"
+        current, goal = -1, None
+        for k, (t0, kind, value) in enumerate(events):
+            if kind == "goal":
+                current, goal = current + 1, value
+            elif kind == "start":
+                current, goal = current + 1, None
+            elif kind == "end":
+                goal = None
+                continue
+            else:
+                continue
+            # the next goal, start or end mark closes the episode; so does reaching its goal
+            following = [ev for ev in events[k + 1:] if ev[1] in ("goal", "start", "end")]
+            stop = following[0][0] if following else math.inf
+            inside = (t >= t0) & (t < stop)
+            episode[inside] = current
+            if goal is not None:
+                goals[inside] = goal
+                near = inside & valid & (np.hypot(poses[:, 0] - goal[0], poses[:, 1] - goal[1])
+                                         < options.goal_tolerance)
+                if near.any():
+                    first = np.flatnonzero(near)[0]
+                    episode[first + 1:][inside[first + 1:]] = -1
+        report.drop("outside any episode", int(((episode < 0) & valid).sum()))
+    # hindsight goal where none was given: the last usable pose of the episode
+    for e in np.unique(episode[episode >= 0]):
+        rows = np.flatnonzero((episode == e) & valid)
+        if len(rows) and np.isnan(goals[rows[0], 0]):
+            goals[episode == e] = poses[rows[-1], :2]
+    return episode, goals
+
+
+def _stationary(t: np.ndarray, poses: np.ndarray, commands: np.ndarray, options: ExtractOptions) -> np.ndarray:
+    """Scans inside a stretch >= stationary_time where the command is zero and the robot stays put."""
+    speed = np.zeros(len(t))
+    turn = np.zeros(len(t))
+    if len(t) > 1:
+        dt = np.maximum(np.diff(t), 1e-6)
+        speed[:-1] = np.hypot(*np.diff(poses[:, :2], axis=0).T) / dt
+        turn[:-1] = np.abs(np.diff(np.unwrap(poses[:, 2]))) / dt
+        speed[-1], turn[-1] = speed[-2], turn[-2]
+    still = ((np.abs(commands[:, 0]) < options.stationary_speed) & (np.abs(commands[:, 1]) < options.stationary_turn)
+             & (speed < options.stationary_speed) & (turn < options.stationary_turn))
+    out = np.zeros(len(t), dtype=bool)
+    for start, stop in _runs(still):
+        if t[stop - 1] - t[start] >= options.stationary_time:
+            out[start:stop] = True
+    return out
+
+
+def _observations(streams: Streams, rows: np.ndarray, poses: np.ndarray, goals: np.ndarray,
+                  options: ExtractOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised observations for ``rows``, batched per scan geometry; plus a mask of abstractable scans."""
+    spec = options.spec
+    obs = np.zeros((len(rows), spec.size), dtype=np.float32)
+    ok = np.ones(len(rows), dtype=bool)
+    groups: dict[tuple, list[int]] = {}
+    for i, row in enumerate(rows):
+        groups.setdefault((*streams.scan_geometry[row], len(streams.scan_ranges[row])), []).append(i)
+    for (angle_min, increment, range_min, range_max, _), members in groups.items():
+        index = np.asarray(members)
+        ranges = np.stack([streams.scan_ranges[rows[i]] for i in members])
+        try:
+            sectors = abstract_scan(ranges, angle_min, increment, range_min, range_max, sectors=spec.sectors,
+                                    max_range=spec.max_range, yaw_offset=options.yaw_offset,
+                                    zero_means=options.zero_means, above_max_means=options.above_max_means)
+        except ScanError:
+            ok[index] = False
+            continue
+        distance, angle = goal_features(poses[index, 0], poses[index, 1], poses[index, 2],
+                                        goals[index, 0], goals[index, 1])
+        obs[index] = normalize_observation(sectors, distance, angle, spec)
+    return obs, ok
+
+
+def extract_bag(path: str | os.PathLike, options: ExtractOptions = ExtractOptions(),
+                report: Report | None = None) -> tuple[Dataset, Report]:
+    """One bag -> Dataset (episodes numbered from 0) and what was kept and dropped."""
+    report = report if report is not None else Report()
+    name = str(path)
+    streams = read_bag(path, options, report)
+    t = np.asarray(streams.scan_t, dtype=np.float64)
+    report.scans += len(t)
+    if not len(t):
+        report.warnings.append(f"{path}: no {SCAN_TYPE} messages on {options.scan_topic}")
+    order = np.argsort(t, kind="stable")
+    t = t[order]
+    poses, has_odom = _interpolate_odom(t, np.asarray(streams.odom, dtype=np.float64).reshape(-1, 4),
+                                        options.max_odom_gap)
+    commands, has_cmd = _commands_in_effect(t, np.asarray(streams.cmds, dtype=np.float64).reshape(-1, 3),
+                                            options.command_timeout)
+    report.drop("no odometry at scan time", int((~has_odom).sum()))
+    report.drop("no command yet", int((has_odom & ~has_cmd).sum()))
+    valid = has_odom & has_cmd
+    episode, goals = _episodes(t, poses, valid, streams, options, report, name)
+    keep = valid & (episode >= 0)
+    if options.drop_stationary:
+        still = _stationary(t, poses, commands, options) & keep
+        report.drop("stationary", int(still.sum()))
+        keep &= ~still
+    rows = np.flatnonzero(keep)
+    obs, abstractable = _observations(streams, order[rows], poses[rows], goals[rows], options)
+    report.drop("unusable scan geometry", int((~abstractable).sum()))
+    rows = rows[abstractable]
+    obs = obs[abstractable]
+    # episode starts: a new episode id, or a gap in the kept rows (a dropped stationary stretch)
+    starts = np.ones(len(rows), dtype=bool)
+    if len(rows) > 1:
+        cut = np.diff(rows) > 1 if options.drop_stationary else np.zeros(len(rows) - 1, dtype=bool)
+        starts[1:] = (episode[rows][1:] != episode[rows][:-1]) | cut
+    ids = np.cumsum(starts) - 1
+    lengths = np.bincount(ids, minlength=int(ids.max()) + 1 if len(ids) else 0)
+    long_enough = lengths[ids] >= options.min_episode_steps
+    report.drop(f"episodes shorter than {options.min_episode_steps} steps", int((~long_enough).sum()))
+    rows, obs, starts = rows[long_enough], obs[long_enough], starts[long_enough]
+    ids = np.cumsum(starts) - 1
+    clipped = ((commands[rows, 0] < options.limits.v_min) | (commands[rows, 0] > options.limits.v_max)
+               | (np.abs(commands[rows, 1]) > options.limits.w_max))
+    report.clipped_commands += int(clipped.sum())
+    report.kept += len(rows)
+    report.episodes += int(starts.sum())
+    dataset = Dataset(
+        obs=obs,
+        actions=options.limits.to_normalized(commands[rows, 0], commands[rows, 1]).astype(np.float32),
+        episode_starts=starts,
+        episode_ids=ids.astype(np.int64),
+        times=t[rows],
+        poses=poses[rows],
+        goals=goals[rows],
+        commands=commands[rows],
+        metadata={},
+    )
+    return dataset, report
+
+
+def _metadata(sources: list[str], options: ExtractOptions, report: Report, dataset: Dataset | None) -> dict:
+    periods = [float(np.median(np.diff(dataset.times[dataset.episode_ids == e])))
+               for e in range(dataset.num_episodes)
+               if (dataset.episode_ids == e).sum() > 1] if dataset is not None else []
+    return {
+        "format_version": FORMAT_VERSION,
+        "sources": sources,
+        "observation": options.spec.to_dict(),
+        "action_limits": options.limits.to_dict(),
+        "scan_period": float(np.median(periods)) if periods else None,
+        "options": options.to_dict(),
+        "report": asdict(report),
+    }
+
+
+def extract(bags: Sequence[str | os.PathLike], options: ExtractOptions = ExtractOptions(),
+            progress: bool = False) -> tuple[Dataset, Report]:
+    """Several bags -> one Dataset (episodes never cross bags) and the combined report."""
+    from tqdm import tqdm
+
+    parts, report = [], Report()
+    for bag in tqdm(list(bags), desc="bags", unit="bag", disable=not progress):
+        part, _ = extract_bag(bag, options, report)
+        parts.append(part)
+    if not parts:
+        raise DatasetError("no bags given")
+    dataset = Dataset.concatenate(parts, {})
+    dataset.metadata = _metadata([str(b) for b in bags], options, report, dataset)
+    return dataset, report
+
+
+def load_dataset(path_or_bags: str | os.PathLike | Sequence[str | os.PathLike],
+                 options: ExtractOptions | None = None, *, progress: bool = False) -> Dataset:
+    """Training arrays from a ``.npz`` written by ``iltd3 dataset`` or straight from one or more bags.
+
+    Raises ``DatasetError`` (a ValueError naming the file) for unreadable inputs or when nothing usable
+    remains; extraction warnings are in ``dataset.metadata["report"]["warnings"]``.
+    """
+    paths = [path_or_bags] if isinstance(path_or_bags, str | os.PathLike) else list(path_or_bags)
+    if len(paths) == 1 and Path(paths[0]).suffix == ".npz":
+        if options is not None:
+            raise DatasetError(f"{paths[0]}: extraction options apply to bags, not to a saved dataset")
+        return Dataset.load(paths[0])
+    dataset, report = extract(paths, options or ExtractOptions(), progress=progress)
+    if not len(dataset):
+        raise DatasetError(f"no usable samples in {', '.join(map(str, paths))}:\n{report.summary()}")
+    return dataset
+
+
+# -- command line --------------------------------------------------------------------------------------
+
+
+def _parser() -> argparse.ArgumentParser:
+    d = ExtractOptions()
+    p = argparse.ArgumentParser(
+        prog="iltd3 dataset", description=__doc__.split("\n\n")[0],
+        epilog="Episodes: /goal_pose starts one; the next goal, reaching it or an /episode 'end' message ends it; "
+               "bags without goals get hindsight goals (where the drive ended).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("bags", nargs="+", metavar="BAG", help="rosbag2 directory (MCAP/sqlite3), .mcap or ROS 1 .bag")
+    p.add_argument("-o", "--output", required=True, help="output .npz")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output file")
+    for name in ("scan_topic", "odom_topic", "cmd_topic", "goal_topic", "episode_topic"):
+        p.add_argument(f"--{name.replace('_', '-')}", default=getattr(d, name), help=f"{name.split('_')[0]} topic")
+    p.add_argument("--sectors", type=int, default=d.spec.sectors, help="scan sectors (observation)")
+    p.add_argument("--max-range", type=float, default=d.spec.max_range, help="P_max: sector ranges cap (m)")
+    p.add_argument("--goal-distance-scale", type=float, default=d.spec.goal_distance_scale,
+                   help="goal distance normalisation (m)")
+    p.add_argument("--v-min", type=float, default=d.limits.v_min, help="action limit: min linear speed (m/s)")
+    p.add_argument("--v-max", type=float, default=d.limits.v_max, help="action limit: max linear speed (m/s)")
+    p.add_argument("--w-max", type=float, default=d.limits.w_max, help="action limit: max turn rate (rad/s)")
+    p.add_argument("--yaw-offset", type=float, default=d.yaw_offset, help="lidar yaw in the robot frame (rad)")
+    p.add_argument("--zero-means", choices=["invalid", "no_return", "too_close"], default=d.zero_means,
+                   help="what a 0.0 range means")
+    p.add_argument("--above-max-means", choices=["no_return", "invalid"], default=d.above_max_means,
+                   help="what a range above range_max means")
+    p.add_argument("--goal-tolerance", type=float, default=d.goal_tolerance, help="goal reached within (m)")
+    p.add_argument("--hindsight-segment", type=float, default=d.hindsight_segment,
+                   help="bags without goals: cut drives into episodes of this many seconds (0 = whole bag)")
+    p.add_argument("--command-timeout", type=float, default=d.command_timeout,
+                   help="a command older than this counts as stop (s; 0 = holds until the next one)")
+    p.add_argument("--max-odom-gap", type=float, default=d.max_odom_gap,
+                   help="drop scans in odometry gaps longer than this (s)")
+    p.add_argument("--drop-stationary", action="store_true", help="drop stretches where the robot stands still")
+    p.add_argument("--stationary-time", type=float, default=d.stationary_time,
+                   help="shortest standstill dropped (s)")
+    p.add_argument("--min-episode-steps", type=int, default=d.min_episode_steps, help="drop shorter episodes")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    args = _parser().parse_args(argv)
+    output = Path(args.output)
+    if output.suffix != ".npz":
+        output = output.with_name(output.name + ".npz")
+    if output.exists() and not args.force:
+        print(f"iltd3 dataset: {output} exists (use --force to overwrite)", file=sys.stderr)
+        return 2
+    try:
+        options = ExtractOptions(
+            scan_topic=args.scan_topic, odom_topic=args.odom_topic, cmd_topic=args.cmd_topic,
+            goal_topic=args.goal_topic, episode_topic=args.episode_topic,
+            spec=ObservationSpec(args.sectors, args.max_range, args.goal_distance_scale),
+            limits=ActionLimits(args.v_min, args.v_max, args.w_max), yaw_offset=args.yaw_offset,
+            zero_means=args.zero_means, above_max_means=args.above_max_means,
+            goal_tolerance=args.goal_tolerance, hindsight_segment=args.hindsight_segment,
+            command_timeout=args.command_timeout, max_odom_gap=args.max_odom_gap,
+            drop_stationary=args.drop_stationary, stationary_time=args.stationary_time,
+            min_episode_steps=args.min_episode_steps)
+        dataset, report = extract(args.bags, options, progress=True)
+    except (DatasetError, ValueError) as err:
+        print(f"iltd3 dataset: {err}", file=sys.stderr)
+        return 1
+    print(report.summary())
+    if not len(dataset):
+        print("iltd3 dataset: no usable samples; nothing written", file=sys.stderr)
+        return 1
+    output.parent.mkdir(parents=True, exist_ok=True)
+    dataset.save(output)
+    print(f"wrote {output}: {len(dataset)} samples, {dataset.num_episodes} episodes")
+    return 0

@@ -1,0 +1,176 @@
+"""dataset: alignment on hand-made bags with known timing, episodes, stationary drops, damage, real bags."""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from iltd3_nav.bagio import make_goal, make_odom, make_scan, make_string, make_twist, write_bag
+from iltd3_nav.dataset import DatasetError, ExtractOptions, extract, extract_bag, load_dataset, main
+from iltd3_nav.perception import ObservationSpec
+from iltd3_nav.sim.robot import ActionLimits
+
+S = 1_000_000_000
+BEAMS = 360
+INCREMENT = 2 * math.pi / BEAMS
+
+
+def drive(t: float) -> tuple[float, float, float]:
+    """Known trajectory: 0.25 m/s along x, turning 0.1 rad/s."""
+    return 0.25 * t, 0.0, 0.1 * t
+
+
+def hand_made_bag(path: Path, *, goal=None, marks=(), commands=((0.0, 0.2, 0.0), (1.0, 0.4, 0.5)),
+                  still=None, seconds=4.0, extra=()) -> Path:
+    """Odometry at 10 Hz on the grid, scans at 10 Hz half-way between, known commands; log time = stamp."""
+    messages = []
+    for k in range(int(seconds * 10) + 1):
+        t = k / 10
+        moving_time = t if still is None else min(t, still[0]) + max(0.0, t - still[1])  # stands still between
+        messages.append(("/odom", "nav_msgs/msg/Odometry", int(t * S), make_odom(int(t * S), *drive(moving_time))[1]))
+        ts = t + 0.05
+        messages.append(("/scan", "sensor_msgs/msg/LaserScan", int(ts * S),
+                         make_scan(int(ts * S), np.full(BEAMS, 2.0), -math.pi, INCREMENT)[1]))
+    messages += [("/cmd_vel", "geometry_msgs/msg/Twist", int(t * S), make_twist(v, w)[1]) for t, v, w in commands]
+    if goal is not None:
+        messages.append(("/goal_pose", "geometry_msgs/msg/PoseStamped", 1, make_goal(1, *goal)[1]))
+    messages += [("/episode", "std_msgs/msg/String", int(t * S), make_string(text)[1]) for t, text in marks]
+    messages += list(extra)
+    messages.sort(key=lambda m: m[2])
+    return write_bag(path, messages)
+
+
+def test_alignment_interpolates_odometry_and_takes_the_command_in_effect(tmp_path: Path) -> None:
+    bag = hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0))
+    data, report = extract_bag(bag)
+    assert report.scans == 41 and report.dropped == {"no odometry at scan time": 1}  # the last scan: after odom
+    expected = np.array([drive(t) for t in data.times])
+    np.testing.assert_allclose(data.poses, expected, atol=1e-9)  # exact between odom samples (linear motion)
+    np.testing.assert_allclose(data.times[:3], [0.05, 0.15, 0.25])
+    before = data.times < 1.0
+    np.testing.assert_allclose(data.commands[before], [[0.2, 0.0]] * before.sum())
+    np.testing.assert_allclose(data.commands[~before], [[0.4, 0.5]] * (~before).sum())
+    np.testing.assert_allclose(data.actions[0], ActionLimits().to_normalized(0.2, 0.0), rtol=1e-6)
+    spec = ObservationSpec()
+    np.testing.assert_allclose(data.obs[:, :36], 2.0 / spec.max_range, rtol=1e-6)
+    x, _, yaw = drive(data.times[10])
+    np.testing.assert_allclose(data.obs[10, 36], (5.0 - x) / spec.goal_distance_scale, rtol=1e-6)
+    np.testing.assert_allclose(data.obs[10, 37], -yaw / math.pi, rtol=1e-5)
+    assert data.obs.dtype == np.float32 and data.obs.shape == (40, spec.size)
+    assert data.num_episodes == 1 and data.episode_starts[0] and not data.episode_starts[1:].any()
+
+
+def test_reaching_the_goal_ends_the_episode_and_later_scans_are_dropped(tmp_path: Path) -> None:
+    data, report = extract_bag(hand_made_bag(tmp_path / "bag", goal=(0.5, 0.0)), ExtractOptions(goal_tolerance=0.1))
+    # x reaches 0.4 (within 0.1 m of the goal) at t = 1.6: the scan at 1.65 is the last of the episode
+    assert data.times[-1] == pytest.approx(1.65)
+    assert report.dropped["outside any episode"] == 40 - len(data)
+
+
+def test_hindsight_goal_is_where_the_drive_ended_and_segments_cut_episodes(tmp_path: Path) -> None:
+    bag = hand_made_bag(tmp_path / "bag")
+    data, report = extract_bag(bag)
+    assert "hindsight" in next(iter(report.goal_mode.values()))
+    np.testing.assert_allclose(data.goals, np.broadcast_to(data.poses[-1, :2], data.goals.shape))
+    assert data.obs[-1, 36] == pytest.approx(0.0)
+    segmented, _ = extract_bag(bag, ExtractOptions(hindsight_segment=1.0))
+    assert segmented.num_episodes == 4
+    for e in range(4):
+        rows = segmented.episode_ids == e
+        np.testing.assert_allclose(segmented.goals[rows], np.broadcast_to(segmented.poses[rows][-1, :2],
+                                                                          (rows.sum(), 2)))
+
+
+def test_episode_marks_start_and_end_episodes(tmp_path: Path) -> None:
+    bag = hand_made_bag(tmp_path / "bag", marks=[(0.0, "start"), (1.0, "end reached"), (2.0, "start"),
+                                                 (3.0, "end operator")])
+    data, report = extract_bag(bag)
+    assert data.num_episodes == 2
+    assert np.all((data.times < 1.0) | ((data.times >= 2.0) & (data.times < 3.0)))
+    assert report.dropped["outside any episode"] == 20  # 1.05 .. 1.95 and 3.05 .. 3.95
+
+
+def test_stationary_stretches_are_dropped_and_split_the_episode(tmp_path: Path) -> None:
+    commands = ((0.0, 0.25, 0.1), (1.0, 0.0, 0.0), (2.5, 0.25, 0.1))
+    bag = hand_made_bag(tmp_path / "bag", commands=commands, still=(1.0, 2.5))
+    kept, _ = extract_bag(bag)
+    dropped, report = extract_bag(bag, ExtractOptions(drop_stationary=True))
+    assert report.dropped["stationary"] >= 12 and len(dropped) == len(kept) - report.dropped["stationary"]
+    assert dropped.num_episodes == 2
+    assert not np.any((dropped.times > 1.15) & (dropped.times < 2.4))
+
+
+def test_unknown_and_mistyped_topics_are_skipped(tmp_path: Path) -> None:
+    extra = [("/cmd_vel_unused", "std_msgs/msg/String", 5, make_string("x")[1]),
+             ("/goal_pose", "std_msgs/msg/String", 6, make_string("not a pose")[1])]
+    bag = hand_made_bag(tmp_path / "bag", extra=extra)
+    data, report = extract_bag(bag)
+    assert len(data) == 40
+    assert any("skipping /goal_pose" in w for w in report.warnings)
+
+
+def test_killed_recording_reads_its_flushed_part_with_a_warning(tmp_path: Path) -> None:
+    bag = hand_made_bag(tmp_path / "bag")
+    mcap = bag / "bag_0.mcap"
+    whole = mcap.read_bytes()
+    mcap.write_bytes(whole[: len(whole) - 300])  # footer and summary gone, like a SIGKILL
+    data, report = extract_bag(bag)
+    assert len(data) == 40 and any("ends early" in w for w in report.warnings)
+
+
+def test_damaged_bags_give_errors_naming_the_file(tmp_path: Path, shared_data: Path) -> None:
+    broken = shared_data / "mcap-conformance" / "derived-broken"
+    for name in ("empty", "magic_only", "bad_leading_magic", "truncated_mid_chunk", "chunk_crc_mismatch"):
+        with pytest.raises(DatasetError, match=f"{name}.mcap"):
+            extract_bag(broken / f"{name}.mcap")
+    _, report = extract_bag(broken / "no_end_magic.mcap")  # recoverable: warning, no LaserScans in it
+    assert any("ends early" in w for w in report.warnings)
+    for valid in sorted((shared_data / "mcap-conformance" / "selected").glob("*.mcap")):
+        data, report = extract_bag(valid)  # accepted: no scans, no error
+        assert len(data) == 0
+    with pytest.raises(DatasetError, match="no such bag"):
+        extract_bag(tmp_path / "missing")
+
+
+def test_neato_teleop_extracts_with_hindsight_goals_same_from_sqlite3_and_mcap(shared_data: Path) -> None:
+    neato = shared_data / "real-bags" / "neato-lds-teleop"
+    sqlite = load_dataset(neato / "test-bag")
+    mcap = load_dataset([neato / "derived-rosbag2-mcap" / "test-bag_mcap"])
+    report = sqlite.metadata["report"]
+    assert report["scans"] == 243 and len(sqlite) == report["kept"] > 200
+    assert "hindsight" in next(iter(report["goal_mode"].values()))
+    for name in ("obs", "actions", "times", "poses"):
+        np.testing.assert_array_equal(getattr(sqlite, name), getattr(mcap, name))
+    assert np.isfinite(sqlite.obs).all() and np.abs(sqlite.obs).max() <= 1.0
+    assert np.abs(sqlite.actions).max() <= 1.0 and np.abs(sqlite.actions[:, 1]).max() > 0.5  # it turns
+    assert sqlite.obs[:, :36].min() < 0.5 < sqlite.obs[:, :36].max()  # walls near and far
+
+
+def test_ros1_bags_without_odometry_yield_no_samples_and_say_why(shared_data: Path) -> None:
+    data, report = extract_bag(shared_data / "real-bags" / "hokuyo-urg" / "laser_scan_matcher_demo.repaired.bag")
+    assert report.scans == 360 and len(data) == 0 and report.dropped == {"no odometry at scan time": 360}
+    with pytest.raises(DatasetError, match="no usable samples"):
+        load_dataset(shared_data / "real-bags" / "barc-rplidar" / "intersection.bag")
+
+
+def test_cli_writes_a_loadable_npz_and_never_overwrites(tmp_path: Path, capsys) -> None:
+    bags = [hand_made_bag(tmp_path / "a", goal=(5.0, 0.0)), hand_made_bag(tmp_path / "b")]
+    out = tmp_path / "data.npz"
+    assert main([str(b) for b in bags] + ["-o", str(out)]) == 0
+    assert "kept: 80 in 2 episodes" in capsys.readouterr().out
+    data = load_dataset(out)
+    direct, _ = extract(bags)
+    np.testing.assert_array_equal(data.obs, direct.obs)
+    np.testing.assert_array_equal(data.episode_ids, np.repeat([0, 1], 40))
+    assert data.metadata["observation"] == ObservationSpec().to_dict()
+    assert data.metadata["action_limits"] == ActionLimits().to_dict()
+    assert data.metadata["scan_period"] == pytest.approx(0.1)
+    assert main([str(bags[0]), "-o", str(out)]) == 2
+    assert "exists" in capsys.readouterr().err
+    shutil.rmtree(bags[1])
+    assert main([str(bags[1]), "-o", str(tmp_path / "x.npz")]) == 1
+    assert "no such bag" in capsys.readouterr().err
