@@ -27,6 +27,7 @@ import argparse
 import json
 import math
 import os
+import struct
 import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field, fields
@@ -192,8 +193,8 @@ class Streams:
     marks: list[tuple[float, str]] = field(default_factory=list)
 
 
-def _yaw(q) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+def _yaw(qx: float, qy: float, qz: float, qw: float) -> float:
+    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
 def _topic_roles(options: ExtractOptions) -> dict[str, tuple[str, tuple[str, ...]]]:
@@ -207,14 +208,14 @@ def _topic_roles(options: ExtractOptions) -> dict[str, tuple[str, tuple[str, ...
 
 
 def _add(streams: Streams, role: str, t: float, msg) -> None:
+    """Append one deserialised message (any ROS version) to the stream of its role."""
     if role == "scan":
-        streams.scan_t.append(t)
-        streams.scan_ranges.append(np.asarray(msg.ranges, dtype=np.float32))
-        streams.scan_geometry.append((float(msg.angle_min), float(msg.angle_increment),
-                                      float(msg.range_min), float(msg.range_max)))
+        _add_scan(streams, t, np.asarray(msg.ranges, dtype=np.float32),
+                  (float(msg.angle_min), float(msg.angle_increment), float(msg.range_min), float(msg.range_max)))
     elif role == "odom":
         pose = msg.pose.pose
-        streams.odom.append((t, pose.position.x, pose.position.y, _yaw(pose.orientation)))
+        q = pose.orientation
+        streams.odom.append((t, pose.position.x, pose.position.y, _yaw(q.x, q.y, q.z, q.w)))
     elif role == "cmd":
         twist = getattr(msg, "twist", msg)  # TwistStamped wraps a Twist
         streams.cmds.append((t, twist.linear.x, twist.angular.z))
@@ -222,6 +223,50 @@ def _add(streams: Streams, role: str, t: float, msg) -> None:
         streams.goals.append((t, msg.pose.position.x, msg.pose.position.y))
     else:
         streams.marks.append((t, str(msg.data).strip().lower()))
+
+
+def _add_scan(streams: Streams, t: float, ranges: np.ndarray, geometry: tuple[float, float, float, float]) -> None:
+    streams.scan_t.append(t)
+    streams.scan_ranges.append(ranges)
+    streams.scan_geometry.append(geometry)
+
+
+def _cdr_string_end(raw: bytes | memoryview, offset: int) -> int:
+    """Offset just past a CDR string starting at ``offset`` (uint32 length incl. NUL, then the bytes)."""
+    return offset + 4 + _UINT32.unpack_from(raw, offset)[0]
+
+
+def _align(offset: int, size: int) -> int:
+    """CDR aligns relative to the byte after the 4-byte encapsulation header."""
+    return 4 + (offset - 4 + size - 1) // size * size
+
+
+_UINT32 = struct.Struct("<I")
+_SCAN_FIELDS = struct.Struct("<7fI")  # angle_min, angle_max, increment, time_inc, scan_time, range_min/max, count
+_POSE = struct.Struct("<7d")  # position x, y, z, orientation x, y, z, w
+_TWIST = struct.Struct("<6d")
+
+
+def _add_cdr_fast(streams: Streams, role: str, t: float, raw: bytes | memoryview) -> bool:
+    """Little-endian ROS 2 CDR of the three hot types, read in place (rosbags builds whole message
+    objects, several times slower for the scan + odometry stream); False when this path does not apply."""
+    if len(raw) < 16 or raw[1] != 0x01:  # encapsulation CDR_LE only
+        return False
+    if role == "scan":
+        start = _align(_cdr_string_end(raw, 12), 4)  # header: stamp (8 bytes), frame_id
+        angle_min, _, increment, _, _, range_min, range_max, count = _SCAN_FIELDS.unpack_from(raw, start)
+        _add_scan(streams, t, np.frombuffer(raw, "<f4", count, start + 32),
+                  (angle_min, increment, range_min, range_max))
+    elif role == "odom":
+        child_end = _cdr_string_end(raw, _align(_cdr_string_end(raw, 12), 4))
+        x, y, _, qx, qy, qz, qw = _POSE.unpack_from(raw, _align(child_end, 8))
+        streams.odom.append((t, x, y, _yaw(qx, qy, qz, qw)))
+    elif role == "cmd" and len(raw) == 52:  # a plain Twist: two Vector3 of float64 right after the header
+        v, _, _, _, _, w = _TWIST.unpack_from(raw, 4)
+        streams.cmds.append((t, v, w))
+    else:
+        return False
+    return True
 
 
 def _mcap_files(path: Path) -> list[Path]:
@@ -246,7 +291,9 @@ def read_bag(path: str | os.PathLike, options: ExtractOptions, report: Report) -
                 connections = _usable(path, [(c.topic, c.msgtype) for c in reader.connections], roles, report)
                 wanted = [c for c in reader.connections if (c.topic, c.msgtype) in connections]
                 for conn, stamp, raw in reader.messages(connections=wanted):
-                    _add(streams, roles[conn.topic][0], stamp * 1e-9, reader.deserialize(raw, conn.msgtype))
+                    role, t = roles[conn.topic][0], stamp * 1e-9
+                    if not (reader.is2 and _add_cdr_fast(streams, role, t, raw)):
+                        _add(streams, role, t, reader.deserialize(raw, conn.msgtype))
             return streams
         except Exception as err:  # rosbags raises many types for damaged bags; all mean "cannot read"
             if path.suffix == ".bag":
@@ -299,12 +346,15 @@ def _read_mcap_file(file: Path, roles: dict, store, streams: Streams, report: Re
     for message in contents.messages:
         topic_type = channels.get(message.channel_id)
         if topic_type in usable:
+            role, t = roles[topic_type[0]][0], message.log_time * 1e-9
+            if _add_cdr_fast(streams, role, t, message.data):
+                continue
             try:
                 msg = store.deserialize_cdr(message.data, topic_type[1])
             except Exception as err:  # a corrupt payload inside an intact chunk: skip that message only
                 report.warnings.append(f"{file}: undecodable {topic_type[0]} message skipped ({err})")
                 continue
-            _add(streams, roles[topic_type[0]][0], message.log_time * 1e-9, msg)
+            _add(streams, role, t, msg)
 
 
 def _usable(path: Path, topic_types: Iterable[tuple[str, str]], roles: dict, report: Report) -> set:
@@ -424,6 +474,11 @@ def _stationary(t: np.ndarray, poses: np.ndarray, commands: np.ndarray, options:
     return out
 
 
+PERCEPTION_BATCH = 64
+"""Scans abstracted per call: perception's (64, beams) float64 temporaries stay in the CPU cache, which
+makes whole-bag extraction several times faster than one call on every scan at once."""
+
+
 def _observations(streams: Streams, rows: np.ndarray, poses: np.ndarray, goals: np.ndarray,
                   options: ExtractOptions) -> tuple[np.ndarray, np.ndarray]:
     """Normalised observations for ``rows``, batched per scan geometry; plus a mask of abstractable scans."""
@@ -434,18 +489,20 @@ def _observations(streams: Streams, rows: np.ndarray, poses: np.ndarray, goals: 
     for i, row in enumerate(rows):
         groups.setdefault((*streams.scan_geometry[row], len(streams.scan_ranges[row])), []).append(i)
     for (angle_min, increment, range_min, range_max, _), members in groups.items():
-        index = np.asarray(members)
-        ranges = np.stack([streams.scan_ranges[rows[i]] for i in members])
-        try:
-            sectors = abstract_scan(ranges, angle_min, increment, range_min, range_max, sectors=spec.sectors,
-                                    max_range=spec.max_range, yaw_offset=options.yaw_offset,
-                                    zero_means=options.zero_means, above_max_means=options.above_max_means)
-        except ScanError:
-            ok[index] = False
-            continue
-        distance, angle = goal_features(poses[index, 0], poses[index, 1], poses[index, 2],
-                                        goals[index, 0], goals[index, 1])
-        obs[index] = normalize_observation(sectors, distance, angle, spec)
+        for first in range(0, len(members), PERCEPTION_BATCH):
+            index = np.asarray(members[first:first + PERCEPTION_BATCH])
+            ranges = np.stack([streams.scan_ranges[rows[i]] for i in index])
+            try:
+                sectors = abstract_scan(ranges, angle_min, increment, range_min, range_max,
+                                        sectors=spec.sectors, max_range=spec.max_range,
+                                        yaw_offset=options.yaw_offset, zero_means=options.zero_means,
+                                        above_max_means=options.above_max_means)
+            except ScanError:
+                ok[np.asarray(members)] = False
+                break
+            distance, angle = goal_features(poses[index, 0], poses[index, 1], poses[index, 2],
+                                            goals[index, 0], goals[index, 1])
+            obs[index] = normalize_observation(sectors, distance, angle, spec)
     return obs, ok
 
 
