@@ -1,0 +1,382 @@
+"""``ros2 run iltd3_nav sim``: the built-in simulator as a robot on ROS 2 (one robot, one ``VecNavEnv``).
+
+The navigator, the recorder and the demo drive it exactly as they would drive a real robot: it publishes what a
+lidar driver and a base controller publish, and obeys /cmd_vel like a diff-drive controller (with a command
+timeout). It is also the clock: each control step advances simulated time by ``1 / scan_rate`` s and publishes
+/clock, so nodes with ``use_sim_time:=true`` follow it at any ``speed_up``.
+
+Topics (remap with ``--ros-args -r /scan:=/my_scan``):
+  out  /scan         sensor_msgs/LaserScan        sensor-data QoS (best effort), frame ``laser_frame``
+  out  /odom         nav_msgs/Odometry            reliable; pose in ``odom_frame``, twist in ``base_frame``
+  out  /clock        rosgraph_msgs/Clock          simulated time
+  out  /goal_pose    geometry_msgs/PoseStamped    the episode's goal in ``odom_frame``, latched (``publish_goal``)
+  out  /sim/episode  std_msgs/String              JSON at each episode start: episode, run, start, goal; latched
+  out  /sim/outcome  std_msgs/String              JSON at each episode end: outcome (reached | collision |
+                                                  timeout), time_s, path_length_m, min_clearance_m, ...
+  out  /sim/obstacles visualization_msgs/MarkerArray  moving obstacles as cylinders (RViz; the demo's plot)
+  in   /cmd_vel      geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``
+  in   /sim/reset    std_msgs/String              JSON: {"run": k} | {"start": [x, y, yaw], "goal": [x, y]} |
+                                                  {} (the next fixed run, or a random one in worlds without)
+
+Frames: the odometry frame is the world frame (odometry starts at the true start pose and drifts only with
+``odom_drift``), so goals from the world files are valid odometry-frame goals for a mapless navigator.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+from array import array
+from dataclasses import dataclass
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, Quaternion, Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import LaserScan
+from std_msgs.msg import String
+from visualization_msgs.msg import Marker, MarkerArray
+
+from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
+from iltd3_nav.sim.robot import RobotConfig
+from iltd3_nav.sim.world import Run, WorldError, load_world
+
+NODE_NAME = "sim"
+ON_DONE = ("hold", "next")
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: str | bool | int | float | None
+    help: str
+
+
+PARAMETERS = (
+    Param("world", "test", "world name (train-1, train-2, train-3, test) or path of a world YAML file"),
+    Param("run", 0, "first episode: index into the world's fixed runs; -1 (or a world without runs): random"),
+    Param("start", None, "first episode's start [x, y, yaw] (m, rad); with 'goal' it overrides 'run'"),
+    Param("goal", None, "first episode's goal [x, y] (m); with 'start' it overrides 'run'"),
+    Param("on_done", "hold", "after an episode ends: hold (robot stops, wait for /sim/reset) | next (next run)"),
+    Param("time_limit", 0.0, "s of simulated time before an episode times out; 0: the world's time_limit"),
+    Param("beams", 1800, "lidar beams over 360 deg (the paper's lidar: 1800)"),
+    Param("scan_rate", 10.0, "Hz of simulated time: control steps, scans and odometry per simulated second"),
+    Param("speed_up", 1.0, "simulated seconds per wall-clock second (1: real time)"),
+    Param("seed", 0, "random seed (random starts/goals, random-walking obstacles, lidar noise)"),
+    Param("lidar_noise", 0.0, "std (m) of Gaussian range noise"),
+    Param("lidar_dropout", 0.0, "fraction of beams dropped per scan (0..1)"),
+    Param("dropout_value", "inf", "how dropped beams read, like real drivers: inf | zero | nan"),
+    Param("odom_drift", 0.0, "std of a per-episode multiplicative error on odometry's v and w"),
+    Param("cmd_vel_stamped", False, "subscribe geometry_msgs/TwistStamped instead of Twist"),
+    Param("cmd_vel_timeout", 0.5, "s of simulated time without /cmd_vel after which the robot stops; 0: never"),
+    Param("publish_goal", True, "publish each episode's goal on /goal_pose (latched) for a navigator"),
+    Param("odom_frame", "odom", "frame of odometry poses and published goals"),
+    Param("base_frame", "base_link", "child frame of odometry"),
+    Param("laser_frame", "laser", "frame of the scans (the lidar sits at the robot's centre)"),
+)
+CHOICES = {"on_done": ON_DONE, "dropout_value": tuple(DROPOUT_CODES)}
+
+
+class StartupError(Exception):
+    """A bad parameter or world: the node logs this one line and exits."""
+
+
+def quaternion(yaw: float) -> Quaternion:
+    return Quaternion(z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+
+
+def stamp(seconds: float) -> Time:
+    nanoseconds = round(seconds * 1e9)
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def parse_request(request: object) -> Run | int | None:
+    """What a reset asks for: an explicit Run (``{"start": [x, y, yaw], "goal": [x, y]}``), a fixed-run index
+    (``{"run": k}``, k < 0: random) or None (``{}``: the world's next episode). Raises ValueError for the log."""
+    if not isinstance(request, dict):
+        raise ValueError(f"expected a JSON object, got {request!r}")
+    unknown = set(request) - {"run", "start", "goal"}
+    if unknown:
+        raise ValueError(f"unknown keys {sorted(unknown)}: use run, or start and goal")
+    if "start" in request or "goal" in request:
+        start, goal = request.get("start"), request.get("goal")
+        try:
+            start_xyz, goal_xy = tuple(float(v) for v in start), tuple(float(v) for v in goal)
+        except (TypeError, ValueError):
+            raise ValueError(f"start must be [x, y, yaw] and goal [x, y], got {start!r}, {goal!r}") from None
+        if len(start_xyz) != 3 or len(goal_xy) != 2 or not all(map(math.isfinite, start_xyz + goal_xy)):
+            raise ValueError(f"start must be 3 and goal 2 finite numbers, got {start!r}, {goal!r}")
+        return Run(start_xyz, goal_xy)
+    if "run" in request:
+        index = request["run"]
+        if isinstance(index, bool) or not isinstance(index, int):
+            raise ValueError(f"run must be an integer, got {index!r}")
+        return index
+    return None
+
+
+class SimNode(Node):
+    """Steps one simulated robot on a wall-clock timer and speaks its sensors and outcomes over ROS."""
+
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        try:
+            self._setup()
+        except StartupError:
+            self.destroy_node()
+            raise
+
+    # --- set-up -------------------------------------------------------------------------------------
+    def _setup(self) -> None:
+        for p in PARAMETERS:  # dynamic typing: a wrong type reaches our one-line check, not a traceback
+            self.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.help, dynamic_typing=True))
+        get = {p.name: self._typed(p) for p in PARAMETERS}.__getitem__
+        for name, choices in CHOICES.items():
+            if get(name) not in choices:
+                raise StartupError(f"cannot start: parameter {name}={get(name)!r}, expected one of {choices}")
+        for name in ("scan_rate", "speed_up"):
+            if not (math.isfinite(get(name)) and get(name) > 0.0):
+                raise StartupError(f"cannot start: parameter {name} must be > 0, got {get(name)}")
+        if not 0.0 <= get("lidar_dropout") <= 1.0:
+            raise StartupError(f"cannot start: lidar_dropout must be in [0, 1], got {get('lidar_dropout')}")
+        try:
+            self.world = load_world(get("world"))
+            self.env = VecNavEnv(
+                self.world, 1, beams=get("beams"), seed=get("seed"), autoreset=False,
+                time_limit=get("time_limit") or None, robot=RobotConfig(dt=1.0 / get("scan_rate")),
+                randomization=Randomization(noise_std=get("lidar_noise"), dropout=get("lidar_dropout"),
+                                            dropout_values=(get("dropout_value"),), odom_drift=get("odom_drift")))
+            self.rng = np.random.default_rng(get("seed"))
+            self.run_index: int | None = None
+            first = self.resolve(parse_request(self._first_request(get("run"), get("start"), get("goal"))))
+        except (WorldError, ValueError) as error:
+            raise StartupError(f"cannot start: {error}") from None
+        self.on_done, self.publish_goal = get("on_done"), get("publish_goal")
+        self.frames = (get("odom_frame"), get("base_frame"), get("laser_frame"))
+        self.cmd_timeout = get("cmd_vel_timeout")
+        self.sim_time = 0.0
+        self.episode = -1
+        self.command = (0.0, 0.0)
+        self.command_time = -math.inf
+
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.scan_pub = self.create_publisher(LaserScan, "/scan", qos_profile_sensor_data)
+        self.odom_pub = self.create_publisher(Odometry, "/odom", 10)
+        self.clock_pub = self.create_publisher(ClockMsg, "/clock", 10)
+        self.goal_pub = self.create_publisher(PoseStamped, "/goal_pose", latched)
+        self.episode_pub = self.create_publisher(String, "/sim/episode", latched)
+        self.outcome_pub = self.create_publisher(String, "/sim/outcome", QoSProfile(depth=10))
+        self.obstacles_pub = self.create_publisher(MarkerArray, "/sim/obstacles", 10)
+        stamped = get("cmd_vel_stamped")
+        self.create_subscription(TwistStamped if stamped else Twist, "/cmd_vel",
+                                 self.on_stamped_cmd if stamped else self.on_cmd, 10)
+        self.create_subscription(String, "/sim/reset", self.on_reset, 10)
+        self.scan_msg = self._scan_template()
+        self.start_episode(*first)
+        # Wall-clock (steady) timer: this node is the clock, it must never wait on /clock itself.
+        period = self.env.dt / get("speed_up")
+        self.create_timer(period, self.tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f"world {self.world.name!r} ({self.world.source}), {get('beams')} beams at {get('scan_rate'):g} Hz "
+            f"simulated, speed-up {get('speed_up'):g}; commands on /cmd_vel ({'TwistStamped' if stamped else 'Twist'})")
+
+    def _typed(self, p: Param):
+        """The parameter's value in the default's type (integers pass for floats: ``speed_up:=4``)."""
+        value = self.get_parameter(p.name).value
+        if p.default is None:  # start / goal: a list of numbers or unset
+            if value is None or (isinstance(value, list | tuple) and all(
+                    isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
+                return None if value is None else [float(v) for v in value]
+            raise StartupError(f"cannot start: parameter {p.name}={value!r} must be a list of numbers")
+        if isinstance(p.default, float) and isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        if type(value) is not type(p.default):
+            raise StartupError(f"cannot start: parameter {p.name}={value!r} must be a {type(p.default).__name__}")
+        return value
+
+    @staticmethod
+    def _first_request(run: int, start: list[float] | None, goal: list[float] | None) -> dict:
+        if (start is None) != (goal is None):
+            raise StartupError("cannot start: set both 'start' [x, y, yaw] and 'goal' [x, y], or neither")
+        return {"run": run} if start is None else {"start": start, "goal": goal}
+
+    def _scan_template(self) -> LaserScan:
+        beams = int(self.env.beams[0])
+        msg = LaserScan()
+        msg.header.frame_id = self.frames[2]
+        msg.angle_min = float(self.env.angle_min)
+        msg.angle_increment = float(self.env.angle_increment)
+        msg.angle_max = float(self.env.angle_min + (beams - 1) * self.env.angle_increment)
+        msg.scan_time = float(self.env.dt)
+        msg.range_min, msg.range_max = float(self.env.range_min), float(self.env.range_max)
+        return msg
+
+    # --- episodes -----------------------------------------------------------------------------------
+    def resolve(self, request: Run | int | None) -> tuple[Run, int | None]:
+        """The episode a request means, and its fixed-run index (None for explicit or random episodes)."""
+        runs = self.world.runs
+        if request is None and runs:
+            request = 0 if self.run_index is None else (self.run_index + 1) % len(runs)
+        if isinstance(request, Run):
+            return request, None
+        if request is None or request < 0 or not runs:
+            return self.world.sample_episode(self.rng), None
+        if request >= len(runs):
+            raise ValueError(f"world {self.world.name!r} has {len(runs)} runs (0..{len(runs) - 1}), no run {request}")
+        return runs[request], request
+
+    def start_episode(self, run: Run, index: int | None) -> None:
+        """Teleport robot and obstacles to a new episode's start and announce it (goal, /sim/episode)."""
+        self.env.reset_envs([0], [run])
+        self.episode += 1
+        self.run_index = index
+        self.current = run
+        self.done = False
+        self.min_clearance = float(self.env.clearance()[0])
+        if self.publish_goal:
+            goal = PoseStamped()
+            goal.header.stamp, goal.header.frame_id = stamp(self.sim_time), self.frames[0]
+            goal.pose.position.x, goal.pose.position.y = (float(v) for v in run.goal)
+            goal.pose.orientation.w = 1.0
+            self.goal_pub.publish(goal)
+        self.publish_json(self.episode_pub, {"episode": self.episode, "run": index, "start": list(run.start),
+                                             "goal": list(run.goal), "stamp": self.sim_time})
+        where = "" if index is None else f" (run {index})"
+        self.get_logger().info(f"episode {self.episode}{where}: start {run.start}, goal {run.goal}")
+
+    def finish_episode(self) -> None:
+        """Report the outcome once; then hold (robot stopped, world alive) or go on to the next episode."""
+        env = self.env
+        report = {"episode": self.episode, "run": self.run_index, "outcome": str(env.outcome[0]),
+                  "time_s": float(env.elapsed[0]), "path_length_m": float(env.path_length[0]),
+                  "min_clearance_m": self.min_clearance, "start": list(self.current.start),
+                  "goal": list(self.current.goal), "final_pose": [float(v) for v in env.pose[0]],
+                  "stamp": self.sim_time}
+        self.publish_json(self.outcome_pub, report)
+        self.get_logger().info(f"episode {self.episode}: {report['outcome']} after {report['time_s']:.1f} s, "
+                               f"path {report['path_length_m']:.2f} m, min clearance {self.min_clearance:.2f} m")
+        self.done = True
+        if self.on_done == "next":
+            self.start_episode(*self.resolve(None))
+
+    def on_reset(self, msg: String) -> None:
+        try:
+            request = parse_request(json.loads(msg.data) if msg.data.strip() else {})
+            episode = self.resolve(request)
+        except ValueError as error:  # json.JSONDecodeError is a ValueError
+            self.get_logger().error(f"/sim/reset ignored: {error}")
+            return
+        self.start_episode(*episode)
+
+    # --- commands -----------------------------------------------------------------------------------
+    def on_cmd(self, msg: Twist) -> None:
+        v, w = msg.linear.x, msg.angular.z
+        # A non-finite command is what a broken controller sends; a real base would fault: we stop.
+        self.command = (v, w) if math.isfinite(v) and math.isfinite(w) else (0.0, 0.0)
+        self.command_time = self.sim_time
+
+    def on_stamped_cmd(self, msg: TwistStamped) -> None:
+        self.on_cmd(msg.twist)
+
+    def command_in_effect(self) -> tuple[float, float]:
+        """The last command, or zero once it is older than ``cmd_vel_timeout`` (a base controller's watchdog)."""
+        if self.cmd_timeout > 0.0 and self.sim_time - self.command_time > self.cmd_timeout + 1e-9:
+            return 0.0, 0.0
+        return self.command
+
+    # --- stepping -----------------------------------------------------------------------------------
+    def tick(self) -> None:
+        """One control step: apply the command, advance the world, publish clock, odometry, scan, obstacles."""
+        v, w = self.command_in_effect()
+        self.env.step_velocities(v, w)  # a finished episode holds the robot still; obstacles keep moving
+        self.sim_time += self.env.dt
+        if not self.done:
+            self.min_clearance = min(self.min_clearance, float(self.env.clearance()[0]))
+        now = stamp(self.sim_time)
+        self.clock_pub.publish(ClockMsg(clock=now))
+        self.publish_odometry(now)
+        self.scan_msg.header.stamp = now
+        self.scan_msg.ranges = array("f", self.env.scan(0).tobytes())
+        self.scan_pub.publish(self.scan_msg)
+        self.publish_obstacles(now)
+        if not self.done and self.env.outcome[0]:
+            self.finish_episode()
+
+    def publish_odometry(self, now: Time) -> None:
+        x, y, yaw = (float(v) for v in self.env.odom_pose[0])
+        msg = Odometry()
+        msg.header.stamp = now
+        msg.header.frame_id, msg.child_frame_id = self.frames[0], self.frames[1]
+        msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
+        msg.pose.pose.orientation = quaternion(yaw)
+        msg.twist.twist.linear.x, msg.twist.twist.angular.z = (float(v) for v in self.env.twist[0])
+        self.odom_pub.publish(msg)
+
+    def publish_obstacles(self, now: Time) -> None:
+        markers = MarkerArray()
+        for k, ((x, y), radius) in enumerate(zip(self.env.obstacle_positions[0], self.env.obstacle_radii,
+                                                 strict=True)):
+            m = Marker(type=Marker.CYLINDER, action=Marker.ADD, ns="moving", id=k)
+            m.header.stamp, m.header.frame_id = now, self.frames[0]
+            m.pose.position.x, m.pose.position.y, m.pose.orientation.w = float(x), float(y), 1.0
+            m.scale.x = m.scale.y = 2.0 * float(radius)
+            m.scale.z = 0.3
+            m.color.r, m.color.g, m.color.b, m.color.a = 0.55, 0.2, 0.75, 1.0
+            markers.markers.append(m)
+        self.obstacles_pub.publish(markers)
+
+    @staticmethod
+    def publish_json(publisher, data: dict) -> None:
+        publisher.publish(String(data=json.dumps(data, separators=(",", ":"))))
+
+
+def usage() -> str:
+    width = max(len(p.name) for p in PARAMETERS)
+    lines = [
+        "usage: ros2 run iltd3_nav sim [--ros-args -p NAME:=VALUE ...]",
+        "",
+        "The built-in 2D simulator as a ROS 2 robot: /scan, /odom, /clock out, /cmd_vel in; episodes from a",
+        "world's fixed runs or given start/goal; outcomes on /sim/outcome; /sim/reset starts another episode.",
+        "",
+        "parameters:",
+    ]
+    lines += [f"  {p.name:<{width}}  {p.help} (default {p.default!r})" for p in PARAMETERS]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv if argv is None else argv
+    extra = remove_ros_args(argv)[1:]
+    if any(a in ("-h", "--help") for a in extra):
+        print(usage())
+        return 0
+    if extra:
+        print(f"sim: unexpected arguments {extra} (parameters go after --ros-args)\n\n{usage()}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = SimNode()
+    except StartupError as error:
+        rclpy.logging.get_logger(NODE_NAME).fatal(str(error))
+        rclpy.try_shutdown()
+        return 1
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
