@@ -1,0 +1,396 @@
+"""``iltd3 train``: train il / ddpg / td3 / td3-lstm / il-td3 in the simulator on the paper's schedule.
+
+Schedule (paper): three training worlds of rising difficulty, switched every 100 episodes (train-1, train-2,
+train-3, train-1, ...), counted over all vectorised envs together. IL is cloned from expert demonstrations
+recorded on the same three worlds; IL-TD3 first does exactly that, then trains TD3-LSTM with the frozen IL actor
+as the second proposer. A run folder holds ``episodes.csv`` (one row per finished episode), ``bc.csv``,
+TensorBoard events (``tb/``), ``config.json`` and ``checkpoint.pt`` (latest; ``--resume`` continues from it,
+``iltd3 export RUN -o model.pt`` exports it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from iltd3_nav.agents.bc import collect_demonstrations, train_bc
+from iltd3_nav.agents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
+from iltd3_nav.agents.config import ALGORITHMS, AgentConfig, network_configs
+from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer
+from iltd3_nav.agents.td3 import ActorCritic
+from iltd3_nav.export import CONTROL_PERIOD
+from iltd3_nav.models import Actor
+
+TRAIN_WORLDS = ("train-1", "train-2", "train-3")
+EPISODE_FIELDS = ("episode", "world", "reward", "outcome", "success", "collision", "timeout", "length",
+                  "time_s", "il_fraction", "env_steps", "updates", "wall_s")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """How a run is driven (the agent's hyper-parameters are ``AgentConfig``)."""
+
+    algorithm: str = "il-td3"
+    episodes: int = 1000
+    seed: int = 0
+    num_envs: int = 8
+    beams: int = 360
+    """Simulated beams when not randomised (the policy sees 36 sectors either way)."""
+    randomize: bool = True
+    """The simulator's training domain randomisation (noise, dropouts, 360-1800 beams, radius, latency...)."""
+    worlds: tuple[str, ...] = TRAIN_WORLDS
+    switch_every: int = 100
+    demo_steps: int = 3000
+    """Vector steps of expert demonstrations (x num_envs transitions), split evenly over the worlds."""
+    execute_noise: float = 0.2
+    """DART noise on the expert's executed actions while recording (labels stay clean)."""
+    checkpoint_every: int = 100
+    max_minutes: float = 0.0
+    """Stop (with a checkpoint) after this much wall-clock; 0 = no limit."""
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["worlds"] = list(self.worlds)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> RunConfig:
+        known = {f.name for f in fields(cls)}
+        values = {k: v for k, v in data.items() if k in known}
+        values["worlds"] = tuple(values.get("worlds", TRAIN_WORLDS))
+        return cls(**values)
+
+
+def make_env(world: str, run: RunConfig, seed: int):
+    """The vectorised training env for ``world`` (imported lazily: the simulator is heavier than this module)."""
+    from iltd3_nav.sim.env import VecNavEnv, training_randomization
+
+    return VecNavEnv(world, run.num_envs, beams=run.beams, seed=seed,
+                     randomization=training_randomization() if run.randomize else None)
+
+
+def make_expert():
+    from iltd3_nav.sim.expert import ExpertController
+
+    return ExpertController()
+
+
+@dataclass
+class Logger:
+    """Per-episode CSV + TensorBoard scalars in the run folder (appends on resume)."""
+
+    out: Path
+    tensorboard: bool = True
+    _csv: object = field(init=False)
+    _writer: csv.DictWriter = field(init=False)
+    _tb: object = field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        path = self.out / "episodes.csv"
+        new = not path.exists()
+        self._csv = path.open("a", newline="")
+        self._writer = csv.DictWriter(self._csv, fieldnames=EPISODE_FIELDS)
+        if new:
+            self._writer.writeheader()
+        if self.tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(str(self.out / "tb"))
+
+    def episode(self, row: dict) -> None:
+        self._writer.writerow(row)
+        if self._tb is not None:
+            for key in ("reward", "success", "collision", "length", "il_fraction"):
+                self._tb.add_scalar(f"episode/{key}", float(row[key]), row["episode"])
+
+    def scalars(self, stats: dict[str, float], step: int) -> None:
+        if self._tb is not None:
+            for key, value in stats.items():
+                if np.isfinite(value):
+                    self._tb.add_scalar(f"train/{key}", value, step)
+
+    def close(self) -> None:
+        self._csv.close()
+        if self._tb is not None:
+            self._tb.close()
+
+
+def env_metadata(run: RunConfig) -> dict:
+    from iltd3_nav.perception import ObservationSpec
+    from iltd3_nav.sim.robot import ActionLimits
+
+    return {"observation": ObservationSpec().to_dict(), "action_limits": ActionLimits().to_dict(),
+            "control_period": CONTROL_PERIOD, "train_worlds": list(run.worlds), "randomized": run.randomize}
+
+
+def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> Actor:
+    """Record expert demonstrations on every training world and clone them; writes bc.csv."""
+    states, actions, outcomes = [], [], []
+    for k, world in enumerate(run.worlds):
+        env = make_env(world, run, seed=run.seed * 1000 + k)
+        demos = collect_demonstrations(make_expert(), env, max(1, run.demo_steps // len(run.worlds)),
+                                       execute_noise=run.execute_noise, seed=run.seed * 1000 + k,
+                                       progress=progress)
+        s, a = demos.pairs()
+        states.append(s)
+        actions.append(a)
+        outcomes += demos.outcomes
+    actor, losses = train_bc(np.concatenate(states), np.concatenate(actions), agent, seed=run.seed,
+                             progress=progress)
+    with (out / "bc.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["epoch", "mse"])
+        writer.writerows(enumerate(losses))
+    summary = {o: outcomes.count(o) for o in sorted(set(outcomes))}
+    (out / "demonstrations.json").write_text(json.dumps(
+        {"pairs": int(sum(len(s) for s in states)), "expert_episodes": summary}, indent=2))
+    return actor
+
+
+class Trainer:
+    """One run: the IL phase (il, il-td3), then the actor-critic phase (all but il), checkpoints, logs."""
+
+    def __init__(self, run: RunConfig, agent: AgentConfig, out: Path, *, progress: bool = True,
+                 tensorboard: bool = True) -> None:
+        self.run, self.agent, self.out = run, agent, out
+        self.progress, self.tensorboard = progress, tensorboard
+        self.nets = network_configs(agent.algorithm, history=agent.history, hidden=agent.hidden,
+                                    lstm_hidden=agent.lstm_hidden)
+        self.il_actor: Actor | None = None
+        self.learner: ActorCritic | None = None
+        self.buffer: ReplayBuffer | None = None
+        self.counters = {"episodes": 0, "env_steps": 0, "wall_s": 0.0, "il_done": False}
+        self.rng = np.random.default_rng(run.seed)
+        torch.manual_seed(run.seed)
+
+    # ------------------------------------------------------------------ persistence
+    def checkpoint(self) -> Path:
+        networks = {}
+        if self.il_actor is not None:
+            networks["il_actor"] = {"config": self.nets["il_actor"].to_dict(),
+                                    "state_dict": self.il_actor.state_dict()}
+        trainer = {"rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state()}
+        if self.learner is not None:
+            networks["actor"] = {"config": self.nets["actor"].to_dict(),
+                                 "state_dict": self.learner.actor.state_dict()}
+            for i, critic in enumerate(self.learner.critics, start=1):
+                networks[f"critic{i}"] = {"config": self.nets["critic"].to_dict(), "state_dict": critic.state_dict()}
+            trainer["learner"] = self.learner.state_dict()
+            trainer["buffer"] = self.buffer.__dict__ if self.buffer is not None else None
+        return save_checkpoint(self.out / CHECKPOINT_NAME, {
+            "algorithm": self.agent.algorithm, "agent_config": self.agent.to_dict(), "run": self.run.to_dict(),
+            "networks": networks, "env": env_metadata(self.run), "progress": dict(self.counters),
+            "seed": self.run.seed, "trainer": trainer,
+        })
+
+    @classmethod
+    def resume(cls, out: Path, *, episodes: int | None, progress: bool, tensorboard: bool) -> Trainer:
+        ckpt = load_checkpoint(out / CHECKPOINT_NAME)
+        run = RunConfig.from_dict(ckpt["run"])
+        if episodes is not None:
+            run = RunConfig.from_dict({**run.to_dict(), "episodes": episodes})
+        trainer = cls(run, AgentConfig.from_dict(ckpt["agent_config"]), out, progress=progress,
+                      tensorboard=tensorboard)
+        trainer.counters.update(ckpt["progress"])
+        state = ckpt["trainer"]
+        trainer.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        if "il_actor" in ckpt["networks"]:
+            trainer.il_actor = Actor(trainer.nets["il_actor"])
+            trainer.il_actor.load_state_dict(ckpt["networks"]["il_actor"]["state_dict"])
+        if "learner" in state:
+            trainer._make_learner()
+            trainer.learner.load_state_dict(state["learner"])
+            trainer.buffer.__dict__.update(state["buffer"])
+        return trainer
+
+    # ------------------------------------------------------------------ phases
+    def train(self) -> Path:
+        start = time.monotonic() - self.counters["wall_s"]
+        self._deadline = start + self.run.max_minutes * 60 if self.run.max_minutes > 0 else float("inf")
+        if self.agent.algorithm in ("il", "il-td3") and not self.counters["il_done"]:
+            self.il_actor = train_il(self.run, self.agent, self.out, self.progress)
+            self.counters["il_done"] = True
+            self.counters["wall_s"] = time.monotonic() - start
+            self.checkpoint()
+        if self.agent.algorithm != "il":
+            if self.learner is None:
+                self._make_learner()
+            self._train_actor_critic(start)
+        self.counters["wall_s"] = time.monotonic() - start
+        return self.checkpoint()
+
+    def _make_learner(self) -> None:
+        self.learner = ActorCritic(self.agent, il_actor=self.il_actor)
+        self.buffer = ReplayBuffer(self.run.num_envs, self.agent.buffer_size, self.nets["actor"].obs_dim,
+                                   self.nets["actor"].act_dim, self.agent.window, seed=self.run.seed)
+
+    def _warmup_action(self, seq: torch.Tensor, valid: torch.Tensor) -> np.ndarray:
+        """Before learning starts: IL-TD3 follows its IL actor (+ noise), the others act uniformly at random."""
+        if self.il_actor is None:
+            return self.rng.uniform(-1.0, 1.0, (len(seq), 2)).astype(np.float32)
+        with torch.no_grad():
+            action = self.il_actor(seq[:, -1:], valid[:, -1:]).numpy()
+        noise = self.rng.normal(0.0, self.agent.exploration_noise, action.shape)
+        return np.clip(action + noise, -1.0, 1.0).astype(np.float32)
+
+    def _train_actor_critic(self, start: float) -> None:
+        run, agent, learner, buffer = self.run, self.agent, self.learner, self.buffer
+        logger = Logger(self.out, self.tensorboard)
+        bar = tqdm(total=run.episodes, initial=self.counters["episodes"], desc=f"train {agent.algorithm}",
+                   unit="ep", disable=not self.progress)
+        update_credit = 0.0
+        stats: dict[str, float] = {}
+        try:
+            while self.counters["episodes"] < run.episodes and time.monotonic() < self._deadline:
+                block = self.counters["episodes"] // run.switch_every
+                world = run.worlds[block % len(run.worlds)]
+                env = make_env(world, run, seed=run.seed * 1000 + block)
+                obs, _ = env.reset(seed=run.seed * 1000 + block)
+                window = HistoryWindow(run.num_envs, agent.window, obs.shape[1])
+                window.push(obs, np.ones(run.num_envs, bool))
+                step = np.zeros(run.num_envs, np.int64)
+                il_steps = np.zeros(run.num_envs)
+                while (self.counters["episodes"] // run.switch_every == block
+                       and self.counters["episodes"] < run.episodes and time.monotonic() < self._deadline):
+                    seq, valid = window.tensors()
+                    if self.counters["env_steps"] < agent.learning_starts:
+                        action, use_il = self._warmup_action(seq, valid), np.full(run.num_envs,
+                                                                                self.il_actor is not None)
+                    else:
+                        action, use_il = learner.explore(seq, valid, self.rng)
+                    next_obs, reward, terminated, truncated, info = env.step(action)
+                    done = terminated | truncated
+                    final = next_obs.copy()
+                    if done.any():
+                        final[info["_final_obs"]] = info["final_obs"][info["_final_obs"]]
+                    buffer.add(obs, action, reward, final, terminated, step)
+                    il_steps += use_il
+                    self.counters["env_steps"] += run.num_envs
+                    for i in np.flatnonzero(done):
+                        self.counters["episodes"] += 1
+                        outcome = str(info["outcome"][i])
+                        length = int(info["episode"]["l"][i])
+                        logger.episode({
+                            "episode": self.counters["episodes"], "world": world,
+                            "reward": round(float(info["episode"]["r"][i]), 3), "outcome": outcome,
+                            "success": int(outcome == "reached"), "collision": int(outcome == "collision"),
+                            "timeout": int(outcome == "timeout"), "length": length,
+                            "time_s": round(length * env.dt, 2), "il_fraction": round(il_steps[i] / max(length, 1), 3),
+                            "env_steps": self.counters["env_steps"], "updates": learner.updates,
+                            "wall_s": round(time.monotonic() - start, 1)})
+                        bar.update(1)
+                    step = np.where(done, 0, step + 1)
+                    il_steps[done] = 0
+                    obs = next_obs
+                    window.push(obs, done)
+                    if self.counters["env_steps"] >= agent.learning_starts and len(buffer) >= agent.batch_size:
+                        update_credit += run.num_envs * agent.updates_per_step
+                        while update_credit >= 1.0:
+                            stats = learner.update(buffer.sample(agent.batch_size))
+                            update_credit -= 1.0
+                            if learner.updates % 200 == 0:
+                                logger.scalars(stats, learner.updates)
+                    if done.any() and self.counters["episodes"] % run.checkpoint_every < done.sum():
+                        self.counters["wall_s"] = time.monotonic() - start
+                        self.checkpoint()
+                bar.set_postfix(world=world, updates=learner.updates)
+        finally:
+            bar.close()
+            logger.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    defaults, run = AgentConfig(), RunConfig()
+    parser = argparse.ArgumentParser(
+        prog="iltd3 train", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="Train one algorithm on the paper's schedule (worlds train-1/2/3 switched every 100 "
+                    "episodes) and write a run folder: episodes.csv, TensorBoard tb/, checkpoint.pt "
+                    "(export it with `iltd3 export RUN -o model.pt`).")
+    parser.add_argument("--algo", choices=ALGORITHMS, default=run.algorithm, help="algorithm to train")
+    parser.add_argument("--episodes", type=int, default=run.episodes,
+                        help="actor-critic training episodes over all envs (il ignores it: see --demo-steps)")
+    parser.add_argument("--seed", type=int, default=run.seed, help="seed of envs, networks and noise")
+    parser.add_argument("--out", type=Path, required=True, help="run folder, e.g. runs/iltd3")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out from its checkpoint (its stored settings win; "
+                             "--episodes may extend it)")
+    parser.add_argument("--num-envs", type=int, default=run.num_envs, help="vectorised envs stepped together")
+    parser.add_argument("--beams", type=int, default=run.beams, help="lidar beams when not randomised")
+    parser.add_argument("--no-randomize", dest="randomize", action="store_false",
+                        help="train without the simulator's domain randomisation")
+    parser.add_argument("--switch-every", type=int, default=run.switch_every,
+                        help="episodes per training world before switching to the next")
+    parser.add_argument("--demo-steps", type=int, default=run.demo_steps,
+                        help="il / il-td3: vector steps of expert demonstrations (x --num-envs pairs)")
+    parser.add_argument("--execute-noise", type=float, default=run.execute_noise,
+                        help="il / il-td3: DART noise on the expert's executed actions while recording")
+    parser.add_argument("--checkpoint-every", type=int, default=run.checkpoint_every, help="episodes")
+    parser.add_argument("--max-minutes", type=float, default=run.max_minutes,
+                        help="stop with a checkpoint after this wall-clock (0: no limit)")
+    parser.add_argument("--no-progress", dest="progress", action="store_false", help="no tqdm bars")
+    parser.add_argument("--no-tensorboard", dest="tensorboard", action="store_false", help="CSV logs only")
+    hyper = parser.add_argument_group("hyper-parameters (paper Table 1 and TD3 defaults)")
+    for name, help_ in (("gamma", "discount"), ("lr", "Adam learning rate (actor and critics)"),
+                        ("buffer_size", "replay capacity (transitions)"), ("batch_size", "minibatch"),
+                        ("exploration_noise", "std of Gaussian action noise while training"),
+                        ("tau", "soft target update rate"), ("policy_noise", "TD3 target smoothing std"),
+                        ("noise_clip", "TD3 target smoothing clip"), ("policy_delay", "TD3 actor update period"),
+                        ("history", "H: states the LSTM sees (td3-lstm, il-td3)"),
+                        ("lstm_hidden", "LSTM width"), ("reward_scale", "reward multiplier for the critics"),
+                        ("learning_starts", "transitions before the first update"),
+                        ("updates_per_step", "gradient updates per transition"),
+                        ("bc_epochs", "behaviour-cloning epochs"), ("bc_lr", "behaviour-cloning learning rate")):
+        value = getattr(defaults, name)
+        hyper.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value, help=help_)
+    hyper.add_argument("--hidden", type=int, nargs="+", default=list(defaults.hidden),
+                       help="hidden layer widths of every MLP")
+    return parser
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    torch.set_num_threads(1)
+    out: Path = args.out
+    try:
+        if args.resume:
+            if not (out / CHECKPOINT_NAME).is_file():
+                print(f"iltd3 train: --resume: {out / CHECKPOINT_NAME} does not exist", file=sys.stderr)
+                return 2
+            trainer = Trainer.resume(out, episodes=args.episodes, progress=args.progress,
+                                     tensorboard=args.tensorboard)
+        else:
+            if (out / CHECKPOINT_NAME).exists():
+                print(f"iltd3 train: {out} already holds a run; use --resume or another --out", file=sys.stderr)
+                return 2
+            agent_fields = {f.name for f in fields(AgentConfig)} - {"algorithm", "extra", "hidden"}
+            agent = AgentConfig(algorithm=args.algo, **{k: getattr(args, k) for k in agent_fields
+                                                        if hasattr(args, k)}, hidden=tuple(args.hidden))
+            run = RunConfig(algorithm=args.algo, episodes=args.episodes, seed=args.seed, num_envs=args.num_envs,
+                            beams=args.beams, randomize=args.randomize, switch_every=args.switch_every,
+                            demo_steps=args.demo_steps, execute_noise=args.execute_noise,
+                            checkpoint_every=args.checkpoint_every, max_minutes=args.max_minutes)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "config.json").write_text(json.dumps({"run": run.to_dict(), "agent": agent.to_dict()},
+                                                        indent=2))
+            trainer = Trainer(run, agent, out, progress=args.progress, tensorboard=args.tensorboard)
+        path = trainer.train()
+    except (ValueError, FileNotFoundError) as error:
+        print(f"iltd3 train: {error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"iltd3 train: interrupted; resume with `iltd3 train --resume --out {out}` "
+              "from the last checkpoint", file=sys.stderr)
+        return 130
+    c = trainer.counters
+    print(f"wrote {path} ({c['episodes']} episodes, {c['env_steps']} env steps, {c['wall_s']:.0f} s)")
+    return 0

@@ -1,0 +1,67 @@
+"""`iltd3 train` end to end on the real simulator at toy sizes: logs, world switching, checkpoints, resume, export."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from iltd3_nav.export import main as export_main
+from iltd3_nav.runtime import NavigationPolicy
+from iltd3_nav.training import build_parser
+from iltd3_nav.training import main as train_main
+
+pytest.importorskip("iltd3_nav.sim.expert")
+
+TOY = ["--num-envs", "2", "--beams", "72", "--no-randomize", "--demo-steps", "30", "--bc-epochs", "2",
+       "--learning-starts", "40", "--batch-size", "16", "--hidden", "16", "16", "--lstm-hidden", "8",
+       "--history", "3", "--switch-every", "2", "--no-progress", "--no-tensorboard", "--seed", "1"]
+
+
+def rows(run):
+    with (run / "episodes.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_il_td3_trains_switches_worlds_resumes_and_exports(tmp_path):
+    run = tmp_path / "run"
+    assert train_main(["--algo", "il-td3", "--episodes", "3", "--out", str(run), *TOY]) == 0
+    first = rows(run)
+    assert len(first) >= 3
+    assert [r["world"] for r in first[:2]] == ["train-1", "train-1"] and first[2]["world"] == "train-2"
+    assert all(r["outcome"] in ("reached", "collision", "timeout") for r in first)
+    assert all(np.isfinite(float(r["reward"])) and 0.0 <= float(r["il_fraction"]) <= 1.0 for r in first)
+    assert json.loads((run / "demonstrations.json").read_text())["pairs"] == 3 * 10 * 2
+    assert len((run / "bc.csv").read_text().splitlines()) == 3
+    assert train_main(["--algo", "il-td3", "--episodes", "3", "--out", str(run), *TOY]) == 2, "no silent overwrite"
+
+    assert train_main(["--resume", "--episodes", "5", "--out", str(run), "--no-progress", "--no-tensorboard"]) == 0
+    resumed = rows(run)
+    assert len(resumed) >= 5 and resumed[4]["world"] == "train-3"
+    assert int(resumed[-1]["env_steps"]) > int(first[-1]["env_steps"])
+
+    model = tmp_path / "m.pt"
+    assert export_main([str(run), "-o", str(model)]) == 0
+    policy = NavigationPolicy.load(model)
+    assert policy.metadata["algorithm"] == "il-td3" and policy.metadata["history"] == 3
+    assert policy.metadata["train_worlds"] == ["train-1", "train-2", "train-3"]
+    policy.decide(np.zeros(38, np.float32), 0.0)
+    assert policy.last_q.shape == (2,)
+
+
+@pytest.mark.parametrize("algorithm", ["il", "ddpg"])
+def test_other_algorithms_train_and_export(tmp_path, algorithm):
+    run = tmp_path / algorithm
+    assert train_main(["--algo", algorithm, "--episodes", "2", "--out", str(run), *TOY]) == 0
+    model = tmp_path / f"{algorithm}.pt"
+    assert export_main([str(run), "-o", str(model)]) == 0
+    assert NavigationPolicy.load(model).metadata["algorithm"] == algorithm
+
+
+def test_user_mistakes_get_messages_not_tracebacks(tmp_path, capsys):
+    assert train_main(["--resume", "--out", str(tmp_path / "nothing")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert export_main([str(tmp_path / "nothing"), "-o", str(tmp_path / "m.pt")]) == 1
+    assert "no such checkpoint" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--algo", "ppo", "--out", "x"])
