@@ -1,7 +1,9 @@
 """Bags -> imitation-learning arrays: ``iltd3 dataset BAG... -o data.npz`` and ``load_dataset``.
 
-Each LaserScan becomes one sample. Everything is aligned on the bag's receive (log) times, the one clock
-every topic shares (Twist has no header; robot and recorder clocks may differ):
+Each LaserScan becomes one sample, aligned in time with the other topics. Times are header stamps where a
+message has one and receive (log) times otherwise (Twist, String), unless stamps and receive times disagree
+by more than ``max_clock_offset`` (unsynchronised clocks): then receive times for all (``clock``: auto,
+header, log). With that clock:
 - pose: the odometry linearly interpolated at the scan's time (yaw unwrapped first); scans outside the
   odometry's span or in a gap longer than ``max_odom_gap`` are dropped;
 - action: the command in effect, i.e. the last /cmd_vel (Twist or TwistStamped) received before the scan;
@@ -72,6 +74,8 @@ class ExtractOptions:
     yaw_offset: float = 0.0
     zero_means: str = "invalid"
     above_max_means: str = "no_return"
+    clock: str = "auto"
+    max_clock_offset: float = 1.0
     goal_tolerance: float = 0.3
     hindsight_segment: float = 0.0
     command_timeout: float = 0.0
@@ -97,6 +101,7 @@ class Report:
     dropped: dict[str, int] = field(default_factory=dict)
     clipped_commands: int = 0
     goal_mode: dict[str, str] = field(default_factory=dict)
+    clock: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
     def drop(self, reason: str, count: int) -> None:
@@ -111,6 +116,7 @@ class Report:
         for reason, count in other.dropped.items():
             self.drop(reason, count)
         self.goal_mode.update(other.goal_mode)
+        self.clock.update(other.clock)
         self.warnings += other.warnings
 
     def summary(self) -> str:
@@ -118,7 +124,7 @@ class Report:
         lines += [f"  dropped ({reason}): {count}" for reason, count in sorted(self.dropped.items())]
         if self.clipped_commands:
             lines.append(f"  commands clipped to the action limits: {self.clipped_commands}")
-        lines += [f"  {bag}: {mode}" for bag, mode in self.goal_mode.items()]
+        lines += [f"  {bag}: {mode}; aligned on {self.clock.get(bag, '?')}" for bag, mode in self.goal_mode.items()]
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
@@ -182,15 +188,20 @@ class Dataset:
 
 @dataclass
 class Streams:
-    """The messages extraction needs from one bag, as arrays over receive time (seconds)."""
+    """The messages extraction needs from one bag. Each row starts with its receive (log) time and its
+    header stamp (NaN for messages without one or with a zero stamp), both in seconds."""
 
-    scan_t: list[float] = field(default_factory=list)
+    scans: list[tuple[float, float]] = field(default_factory=list)
     scan_ranges: list[np.ndarray] = field(default_factory=list)
     scan_geometry: list[tuple[float, float, float, float]] = field(default_factory=list)
-    odom: list[tuple[float, float, float, float]] = field(default_factory=list)
-    cmds: list[tuple[float, float, float]] = field(default_factory=list)
-    goals: list[tuple[float, float, float]] = field(default_factory=list)
-    marks: list[tuple[float, str]] = field(default_factory=list)
+    odom: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    cmds: list[tuple[float, float, float, float]] = field(default_factory=list)
+    goals: list[tuple[float, float, float, float]] = field(default_factory=list)
+    marks: list[tuple[float, float, str]] = field(default_factory=list)
+
+
+def _stamp(sec: int, nanosec: int) -> float:
+    return sec + nanosec * 1e-9 if sec or nanosec else math.nan
 
 
 def _yaw(qx: float, qy: float, qz: float, qw: float) -> float:
@@ -209,24 +220,27 @@ def _topic_roles(options: ExtractOptions) -> dict[str, tuple[str, tuple[str, ...
 
 def _add(streams: Streams, role: str, t: float, msg) -> None:
     """Append one deserialised message (any ROS version) to the stream of its role."""
+    header = getattr(msg, "header", None)
+    stamp = _stamp(header.stamp.sec, header.stamp.nanosec) if header is not None else math.nan
     if role == "scan":
-        _add_scan(streams, t, np.asarray(msg.ranges, dtype=np.float32),
+        _add_scan(streams, t, stamp, np.asarray(msg.ranges, dtype=np.float32),
                   (float(msg.angle_min), float(msg.angle_increment), float(msg.range_min), float(msg.range_max)))
     elif role == "odom":
         pose = msg.pose.pose
         q = pose.orientation
-        streams.odom.append((t, pose.position.x, pose.position.y, _yaw(q.x, q.y, q.z, q.w)))
+        streams.odom.append((t, stamp, pose.position.x, pose.position.y, _yaw(q.x, q.y, q.z, q.w)))
     elif role == "cmd":
         twist = getattr(msg, "twist", msg)  # TwistStamped wraps a Twist
-        streams.cmds.append((t, twist.linear.x, twist.angular.z))
+        streams.cmds.append((t, stamp, twist.linear.x, twist.angular.z))
     elif role == "goal":
-        streams.goals.append((t, msg.pose.position.x, msg.pose.position.y))
+        streams.goals.append((t, stamp, msg.pose.position.x, msg.pose.position.y))
     else:
-        streams.marks.append((t, str(msg.data).strip().lower()))
+        streams.marks.append((t, stamp, str(msg.data).strip().lower()))
 
 
-def _add_scan(streams: Streams, t: float, ranges: np.ndarray, geometry: tuple[float, float, float, float]) -> None:
-    streams.scan_t.append(t)
+def _add_scan(streams: Streams, t: float, stamp: float, ranges: np.ndarray,
+              geometry: tuple[float, float, float, float]) -> None:
+    streams.scans.append((t, stamp))
     streams.scan_ranges.append(ranges)
     streams.scan_geometry.append(geometry)
 
@@ -242,6 +256,7 @@ def _align(offset: int, size: int) -> int:
 
 
 _UINT32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
 _SCAN_FIELDS = struct.Struct("<7fI")  # angle_min, angle_max, increment, time_inc, scan_time, range_min/max, count
 _POSE = struct.Struct("<7d")  # position x, y, z, orientation x, y, z, w
 _TWIST = struct.Struct("<6d")
@@ -255,15 +270,15 @@ def _add_cdr_fast(streams: Streams, role: str, t: float, raw: bytes | memoryview
     if role == "scan":
         start = _align(_cdr_string_end(raw, 12), 4)  # header: stamp (8 bytes), frame_id
         angle_min, _, increment, _, _, range_min, range_max, count = _SCAN_FIELDS.unpack_from(raw, start)
-        _add_scan(streams, t, np.frombuffer(raw, "<f4", count, start + 32),
+        _add_scan(streams, t, _stamp(*_STAMP.unpack_from(raw, 4)), np.frombuffer(raw, "<f4", count, start + 32),
                   (angle_min, increment, range_min, range_max))
     elif role == "odom":
         child_end = _cdr_string_end(raw, _align(_cdr_string_end(raw, 12), 4))
         x, y, _, qx, qy, qz, qw = _POSE.unpack_from(raw, _align(child_end, 8))
-        streams.odom.append((t, x, y, _yaw(qx, qy, qz, qw)))
+        streams.odom.append((t, _stamp(*_STAMP.unpack_from(raw, 4)), x, y, _yaw(qx, qy, qz, qw)))
     elif role == "cmd" and len(raw) == 52:  # a plain Twist: two Vector3 of float64 right after the header
         v, _, _, _, _, w = _TWIST.unpack_from(raw, 4)
-        streams.cmds.append((t, v, w))
+        streams.cmds.append((t, math.nan, v, w))
     else:
         return False
     return True
@@ -374,6 +389,49 @@ def _usable(path: Path, topic_types: Iterable[tuple[str, str]], roles: dict, rep
 # -- alignment, episodes, observations ---------------------------------------------------------------
 
 
+@dataclass
+class Timeline:
+    """Streams on one clock: arrays whose first column is the chosen time (s)."""
+
+    scans: np.ndarray  # (S,)
+    odom: np.ndarray  # (O, 4) t, x, y, yaw
+    cmds: np.ndarray  # (C, 3) t, v, w
+    goals: np.ndarray  # (G, 3) t, x, y
+    marks: list[tuple[float, str]]
+
+
+def _timeline(streams: Streams, options: ExtractOptions, report: Report, name: str) -> Timeline:
+    """Pick header stamps or receive times (``options.clock``) and put every stream on that clock.
+
+    "header": stamps where a message has one, receive times for the rest (Twist, String) - right when the
+    recorder and the senders share a clock (one machine, or sim time). "auto" does that unless some topic's
+    stamps and receive times differ by more than ``max_clock_offset`` (unsynchronised clocks), and then
+    uses receive times for everything, with a warning. "log": receive times only.
+    """
+    arrays = {key: np.asarray(getattr(streams, key), dtype=np.float64).reshape(-1, width)
+              for key, width in (("scans", 2), ("odom", 5), ("cmds", 4), ("goals", 4))}
+    marks = np.asarray([row[:2] for row in streams.marks], dtype=np.float64).reshape(-1, 2)
+    use_header = options.clock != "log"
+    if options.clock == "auto":
+        for key, values in arrays.items():
+            stamped = values[np.isfinite(values[:, 1])]
+            offset = float(np.median(np.abs(stamped[:, 1] - stamped[:, 0]))) if len(stamped) else 0.0
+            if offset > options.max_clock_offset:
+                report.warnings.append(f"{name}: {key} header stamps are {offset:.2f} s off the receive times "
+                                       "(different clocks?): aligning everything on receive times")
+                use_header = False
+                break
+
+    def on_clock(values: np.ndarray) -> np.ndarray:
+        t = np.where(use_header & np.isfinite(values[:, 1]), values[:, 1], values[:, 0])
+        return np.column_stack([t, values[:, 2:]])
+
+    report.clock[name] = "header stamps" if use_header else "receive times"
+    return Timeline(on_clock(arrays["scans"])[:, 0], on_clock(arrays["odom"]), on_clock(arrays["cmds"]),
+                    on_clock(arrays["goals"]),
+                    [(float(t), text) for t, (_, _, text) in zip(on_clock(marks)[:, 0], streams.marks, strict=True)])
+
+
 def _interpolate_odom(t: np.ndarray, odom: np.ndarray, max_gap: float) -> tuple[np.ndarray, np.ndarray]:
     """Poses (len(t), 3) interpolated at ``t`` and a mask of the scans odometry covers."""
     if len(odom) < 2:
@@ -408,13 +466,13 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
 
 
-def _episodes(t: np.ndarray, poses: np.ndarray, valid: np.ndarray, streams: Streams, options: ExtractOptions,
+def _episodes(t: np.ndarray, poses: np.ndarray, valid: np.ndarray, timeline: Timeline, options: ExtractOptions,
               report: Report, name: str) -> tuple[np.ndarray, np.ndarray]:
     """Episode id per scan (-1: in no episode) and the goal per scan, from goals, marks or hindsight."""
     episode = np.full(len(t), -1, dtype=np.int64)
     goals = np.full((len(t), 2), np.nan)
-    events = sorted([(g[0], "goal", (g[1], g[2])) for g in streams.goals]
-                    + [(m[0], m[1].split()[0] if m[1] else "", None) for m in streams.marks])
+    events = sorted([(g[0], "goal", (g[1], g[2])) for g in timeline.goals.tolist()]
+                    + [(m_t, text.split()[0] if text else "", None) for m_t, text in timeline.marks])
     if not events:
         report.goal_mode[name] = "no goals: hindsight goals (pose where the drive ended)"
         segment = options.hindsight_segment
@@ -423,7 +481,7 @@ def _episodes(t: np.ndarray, poses: np.ndarray, valid: np.ndarray, streams: Stre
         else:
             episode[:] = 0
     else:
-        report.goal_mode[name] = f"{len(streams.goals)} goals, {len(streams.marks)} episode marks"
+        report.goal_mode[name] = f"{len(timeline.goals)} goals, {len(timeline.marks)} episode marks"
         current, goal = -1, None
         for k, (t0, kind, value) in enumerate(events):
             if kind == "goal":
@@ -512,20 +570,19 @@ def extract_bag(path: str | os.PathLike, options: ExtractOptions = ExtractOption
     report = report if report is not None else Report()
     name = str(path)
     streams = read_bag(path, options, report)
-    t = np.asarray(streams.scan_t, dtype=np.float64)
+    timeline = _timeline(streams, options, report, name)
+    t = timeline.scans
     report.scans += len(t)
     if not len(t):
         report.warnings.append(f"{path}: no {SCAN_TYPE} messages on {options.scan_topic}")
     order = np.argsort(t, kind="stable")
     t = t[order]
-    poses, has_odom = _interpolate_odom(t, np.asarray(streams.odom, dtype=np.float64).reshape(-1, 4),
-                                        options.max_odom_gap)
-    commands, has_cmd = _commands_in_effect(t, np.asarray(streams.cmds, dtype=np.float64).reshape(-1, 3),
-                                            options.command_timeout)
+    poses, has_odom = _interpolate_odom(t, timeline.odom, options.max_odom_gap)
+    commands, has_cmd = _commands_in_effect(t, timeline.cmds, options.command_timeout)
     report.drop("no odometry at scan time", int((~has_odom).sum()))
     report.drop("no command yet", int((has_odom & ~has_cmd).sum()))
     valid = has_odom & has_cmd
-    episode, goals = _episodes(t, poses, valid, streams, options, report, name)
+    episode, goals = _episodes(t, poses, valid, timeline, options, report, name)
     keep = valid & (episode >= 0)
     if options.drop_stationary:
         still = _stationary(t, poses, commands, options) & keep
@@ -642,6 +699,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="what a 0.0 range means")
     p.add_argument("--above-max-means", choices=["no_return", "invalid"], default=d.above_max_means,
                    help="what a range above range_max means")
+    p.add_argument("--clock", choices=["auto", "header", "log"], default=d.clock,
+                   help="align on header stamps (receive times for unstamped messages) or receive times; auto: "
+                        "header unless they are more than --max-clock-offset off the receive times")
+    p.add_argument("--max-clock-offset", type=float, default=d.max_clock_offset,
+                   help="auto clock: the largest median stamp - receive time difference still trusted (s)")
     p.add_argument("--goal-tolerance", type=float, default=d.goal_tolerance, help="goal reached within (m)")
     p.add_argument("--hindsight-segment", type=float, default=d.hindsight_segment,
                    help="bags without goals: cut drives into episodes of this many seconds (0 = whole bag)")
@@ -671,7 +733,8 @@ def main(argv: list[str]) -> int:
             spec=ObservationSpec(args.sectors, args.max_range, args.goal_distance_scale),
             limits=ActionLimits(args.v_min, args.v_max, args.w_max), yaw_offset=args.yaw_offset,
             zero_means=args.zero_means, above_max_means=args.above_max_means,
-            goal_tolerance=args.goal_tolerance, hindsight_segment=args.hindsight_segment,
+            clock=args.clock, max_clock_offset=args.max_clock_offset, goal_tolerance=args.goal_tolerance,
+            hindsight_segment=args.hindsight_segment,
             command_timeout=args.command_timeout, max_odom_gap=args.max_odom_gap,
             drop_stationary=args.drop_stationary, stationary_time=args.stationary_time,
             min_episode_steps=args.min_episode_steps)

@@ -25,16 +25,19 @@ def drive(t: float) -> tuple[float, float, float]:
 
 
 def hand_made_bag(path: Path, *, goal=None, marks=(), commands=((0.0, 0.2, 0.0), (1.0, 0.4, 0.5)),
-                  still=None, seconds=4.0, extra=()) -> Path:
-    """Odometry at 10 Hz on the grid, scans at 10 Hz half-way between, known commands; log time = stamp."""
+                  still=None, seconds=4.0, extra=(), stamp_offset=0.0) -> Path:
+    """Odometry at 10 Hz on the grid, scans at 10 Hz half-way between, known commands; stamps are the
+    log times plus ``stamp_offset`` s (a sender clock that is off)."""
+    off = int(stamp_offset * S)
     messages = []
     for k in range(int(seconds * 10) + 1):
         t = k / 10
         moving_time = t if still is None else min(t, still[0]) + max(0.0, t - still[1])  # stands still between
-        messages.append(("/odom", "nav_msgs/msg/Odometry", int(t * S), make_odom(int(t * S), *drive(moving_time))[1]))
+        odom = make_odom(int(t * S) + off, *drive(moving_time))[1]
+        messages.append(("/odom", "nav_msgs/msg/Odometry", int(t * S), odom))
         ts = t + 0.05
         messages.append(("/scan", "sensor_msgs/msg/LaserScan", int(ts * S),
-                         make_scan(int(ts * S), np.full(BEAMS, 2.0), -math.pi, INCREMENT)[1]))
+                         make_scan(int(ts * S) + off, np.full(BEAMS, 2.0), -math.pi, INCREMENT)[1]))
     messages += [("/cmd_vel", "geometry_msgs/msg/Twist", int(t * S), make_twist(v, w)[1]) for t, v, w in commands]
     if goal is not None:
         messages.append(("/goal_pose", "geometry_msgs/msg/PoseStamped", 1, make_goal(1, *goal)[1]))
@@ -62,6 +65,21 @@ def test_alignment_interpolates_odometry_and_takes_the_command_in_effect(tmp_pat
     np.testing.assert_allclose(data.obs[10, 37], -yaw / math.pi, rtol=1e-5)
     assert data.obs.dtype == np.float32 and data.obs.shape == (40, spec.size)
     assert data.num_episodes == 1 and data.episode_starts[0] and not data.episode_starts[1:].any()
+
+
+def test_clock_uses_stamps_unless_they_are_off_the_receive_times(tmp_path: Path) -> None:
+    late = hand_made_bag(tmp_path / "late", stamp_offset=0.3)  # a sender 0.3 s late: stamps are trusted
+    data, report = extract_bag(late)
+    assert next(iter(report.clock.values())) == "header stamps"
+    np.testing.assert_allclose(data.times[:2], [0.35, 0.45])  # commands are unstamped: their receive times
+    off = hand_made_bag(tmp_path / "off", stamp_offset=100.0)  # an unsynchronised robot clock
+    data, report = extract_bag(off)
+    assert next(iter(report.clock.values())) == "receive times" and any("different clocks" in w
+                                                                       for w in report.warnings)
+    assert len(data) == 40
+    forced, _ = extract_bag(off, ExtractOptions(clock="header"))  # what auto avoids: every command looks old
+    np.testing.assert_allclose(forced.commands, np.broadcast_to([0.4, 0.5], (40, 2)))
+    np.testing.assert_allclose(extract_bag(off, ExtractOptions(clock="log"))[0].times[0], 0.05)
 
 
 def test_reaching_the_goal_ends_the_episode_and_later_scans_are_dropped(tmp_path: Path) -> None:
@@ -174,3 +192,28 @@ def test_cli_writes_a_loadable_npz_and_never_overwrites(tmp_path: Path, capsys) 
     shutil.rmtree(bags[1])
     assert main([str(bags[1]), "-o", str(tmp_path / "x.npz")]) == 1
     assert "no such bag" in capsys.readouterr().err
+
+
+def test_in_place_cdr_reading_matches_rosbags_deserialisation(shared_data: Path, tmp_path: Path) -> None:
+    from rosbags.highlevel import AnyReader
+
+    from iltd3_nav.bagio import jazzy_store
+    from iltd3_nav.dataset import Streams, _add, _add_cdr_fast
+
+    bags = [shared_data / "real-bags" / "neato-lds-teleop" / "derived-rosbag2-mcap" / "test-bag_mcap",
+            hand_made_bag(tmp_path / "bag", goal=(1.0, 2.0))]
+    roles = {"/scan": "scan", "/odom": "odom", "/cmd_vel": "cmd"}
+    for bag in bags:
+        fast, slow = Streams(), Streams()
+        with AnyReader([bag], default_typestore=jazzy_store()) as reader:
+            wanted = [c for c in reader.connections if c.topic in roles]
+            for conn, stamp, raw in reader.messages(connections=wanted):
+                assert _add_cdr_fast(fast, roles[conn.topic], stamp, raw)
+                _add(slow, roles[conn.topic], stamp, reader.deserialize(raw, conn.msgtype))
+        assert len(fast.scans) > 10 and len(fast.odom) > 10 and len(fast.cmds) > 1
+        np.testing.assert_array_equal(fast.scans, slow.scans)
+        np.testing.assert_array_equal(fast.odom, slow.odom)
+        np.testing.assert_array_equal(np.asarray(fast.cmds)[:, [0, 2, 3]], np.asarray(slow.cmds)[:, [0, 2, 3]])
+        assert fast.scan_geometry == slow.scan_geometry
+        for a, b in zip(fast.scan_ranges, slow.scan_ranges, strict=True):
+            np.testing.assert_array_equal(a, b)
