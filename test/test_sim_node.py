@@ -189,6 +189,7 @@ def test_episodes_report_outcomes_and_reset_to_given_runs(launch, probe, open_wo
     outcomes = collect(probe, String, "/sim/outcome")
     episodes = collect(probe, String, "/sim/episode", LATCHED)
     goals = collect(probe, PoseStamped, "/goal_pose", LATCHED)
+    late_goals = collect(probe, PoseStamped, "/goal_pose", 10)  # volatile, joins after the first episode began
     cmd = probe.create_publisher(Twist, "/cmd_vel", 10)
     reset = probe.create_publisher(String, "/sim/reset", 10)
     assert wait_for(lambda: goals and episodes and reset.get_subscription_count() >= 1
@@ -196,6 +197,8 @@ def test_episodes_report_outcomes_and_reset_to_given_runs(launch, probe, open_wo
     goal = goals[-1][1]
     assert goal.header.frame_id == "odom" and (goal.pose.position.x, goal.pose.position.y) == (10.0, 15.0)
     assert json.loads(episodes[-1][1].data)["run"] == 0
+    assert wait_for(lambda: late_goals, timeout=10.0, spin=spin(probe))  # re-sent to subscribers that join
+    assert late_goals[0][1].pose.position.y == 15.0
 
     def episode(request: dict | None, v: float, w: float = 0.0) -> dict:
         """Reset (if asked), drive at (v, w) until the episode ends, return its outcome report."""

@@ -9,10 +9,12 @@ Topics (remap with ``--ros-args -r /scan:=/my_scan``):
   out  /scan         sensor_msgs/LaserScan        sensor-data QoS (best effort), frame ``laser_frame``
   out  /odom         nav_msgs/Odometry            reliable; pose in ``odom_frame``, twist in ``base_frame``
   out  /clock        rosgraph_msgs/Clock          simulated time
-  out  /goal_pose    geometry_msgs/PoseStamped    the episode's goal in ``odom_frame``, latched (``publish_goal``)
+  out  /goal_pose    geometry_msgs/PoseStamped    the episode's goal in ``odom_frame`` (``publish_goal``): at
+                                                  each episode start and to each subscriber that joins later
   out  /sim/episode  std_msgs/String              JSON at each episode start: episode, run, start, goal; latched
   out  /sim/outcome  std_msgs/String              JSON at each episode end: outcome (reached | collision |
-                                                  timeout), time_s, path_length_m, min_clearance_m, ...
+                                                  timeout), time_s, path_length_m, min_clearance_m (gap
+                                                  between robot disc and nearest obstacle), return, ...
   out  /sim/obstacles visualization_msgs/MarkerArray  moving obstacles as cylinders (RViz; the demo's plot)
   in   /cmd_vel      geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``
   in   /sim/reset    std_msgs/String              JSON: {"run": k} | {"start": [x, y, yaw], "goal": [x, y]} |
@@ -38,6 +40,7 @@ from geometry_msgs.msg import PoseStamped, Quaternion, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
@@ -96,8 +99,7 @@ def quaternion(yaw: float) -> Quaternion:
     return Quaternion(z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
 
 
-def stamp(seconds: float) -> Time:
-    nanoseconds = round(seconds * 1e9)
+def stamp(nanoseconds: int) -> Time:
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
@@ -165,7 +167,8 @@ class SimNode(Node):
         self.on_done, self.publish_goal = get("on_done"), get("publish_goal")
         self.frames = (get("odom_frame"), get("base_frame"), get("laser_frame"))
         self.cmd_timeout = get("cmd_vel_timeout")
-        self.sim_time = 0.0
+        self.sim_ns = 0  # simulated time in integer nanoseconds: stamps never drift by float accumulation
+        self.step_ns = round(self.env.dt * 1e9)
         self.episode = -1
         self.command = (0.0, 0.0)
         self.command_time = -math.inf
@@ -174,7 +177,9 @@ class SimNode(Node):
         self.scan_pub = self.create_publisher(LaserScan, "/scan", qos_profile_sensor_data)
         self.odom_pub = self.create_publisher(Odometry, "/odom", 10)
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", 10)
-        self.goal_pub = self.create_publisher(PoseStamped, "/goal_pose", latched)
+        # A navigator that subscribes mid-episode (volatile, like most) gets the goal once it matches.
+        self.goal_pub = self.create_publisher(PoseStamped, "/goal_pose", latched,
+                                              event_callbacks=PublisherEventCallbacks(matched=self.on_goal_matched))
         self.episode_pub = self.create_publisher(String, "/sim/episode", latched)
         self.outcome_pub = self.create_publisher(String, "/sim/outcome", QoSProfile(depth=10))
         self.obstacles_pub = self.create_publisher(MarkerArray, "/sim/obstacles", 10)
@@ -222,6 +227,11 @@ class SimNode(Node):
         msg.range_min, msg.range_max = float(self.env.range_min), float(self.env.range_max)
         return msg
 
+    @property
+    def sim_time(self) -> float:
+        """Simulated seconds; equal to the seconds of the stamps published at this instant."""
+        return self.sim_ns * 1e-9
+
     # --- episodes -----------------------------------------------------------------------------------
     def resolve(self, request: Run | int | None) -> tuple[Run, int | None]:
         """The episode a request means, and its fixed-run index (None for explicit or random episodes)."""
@@ -244,23 +254,32 @@ class SimNode(Node):
         self.current = run
         self.done = False
         self.min_clearance = float(self.env.clearance()[0])
-        if self.publish_goal:
-            goal = PoseStamped()
-            goal.header.stamp, goal.header.frame_id = stamp(self.sim_time), self.frames[0]
-            goal.pose.position.x, goal.pose.position.y = (float(v) for v in run.goal)
-            goal.pose.orientation.w = 1.0
-            self.goal_pub.publish(goal)
+        self.send_goal()
         self.publish_json(self.episode_pub, {"episode": self.episode, "run": index, "start": list(run.start),
                                              "goal": list(run.goal), "stamp": self.sim_time})
         where = "" if index is None else f" (run {index})"
         self.get_logger().info(f"episode {self.episode}{where}: start {run.start}, goal {run.goal}")
+
+    def send_goal(self) -> None:
+        if not self.publish_goal:
+            return
+        goal = PoseStamped()
+        goal.header.stamp, goal.header.frame_id = stamp(self.sim_ns), self.frames[0]
+        goal.pose.position.x, goal.pose.position.y = (float(v) for v in self.current.goal)
+        goal.pose.orientation.w = 1.0
+        self.goal_pub.publish(goal)
+
+    def on_goal_matched(self, status) -> None:
+        if status.current_count_change > 0 and not self.done:
+            self.send_goal()
 
     def finish_episode(self) -> None:
         """Report the outcome once; then hold (robot stopped, world alive) or go on to the next episode."""
         env = self.env
         report = {"episode": self.episode, "run": self.run_index, "outcome": str(env.outcome[0]),
                   "time_s": float(env.elapsed[0]), "path_length_m": float(env.path_length[0]),
-                  "min_clearance_m": self.min_clearance, "start": list(self.current.start),
+                  "min_clearance_m": self.min_clearance, "return": float(env.episode_return[0]),
+                  "start": list(self.current.start),
                   "goal": list(self.current.goal), "final_pose": [float(v) for v in env.pose[0]],
                   "stamp": self.sim_time}
         self.publish_json(self.outcome_pub, report)
@@ -300,10 +319,10 @@ class SimNode(Node):
         """One control step: apply the command, advance the world, publish clock, odometry, scan, obstacles."""
         v, w = self.command_in_effect()
         self.env.step_velocities(v, w)  # a finished episode holds the robot still; obstacles keep moving
-        self.sim_time += self.env.dt
+        self.sim_ns += self.step_ns
         if not self.done:
             self.min_clearance = min(self.min_clearance, float(self.env.clearance()[0]))
-        now = stamp(self.sim_time)
+        now = stamp(self.sim_ns)
         self.clock_pub.publish(ClockMsg(clock=now))
         self.publish_odometry(now)
         self.scan_msg.header.stamp = now

@@ -1,0 +1,321 @@
+"""``iltd3 demo`` (``make demo``): the shipped policy drives the simulated robot to a sequence of goals over ROS 2.
+
+Two separate processes, exactly as on a robot: the simulator node (``sim``: /scan, /odom, /clock out, /cmd_vel
+in) and the navigator (``navigator`` with the shipped model, on simulated time). This process is only the
+operator: it asks the simulator for each fixed run of the unseen test world in turn (/sim/reset; the simulator
+then publishes the run's goal on /goal_pose for the navigator), watches /odom, /sim/obstacles and /sim/outcome,
+prints per goal the outcome, time, path length and minimum clearance, and draws every trajectory into one PNG
+(like the paper's real-robot figure). Node logs go to the output folder.
+
+Everything runs on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on its own ROS domain, so the demo's
+/cmd_vel never reaches a real robot on the network.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from iltd3_nav.evaluation import Trajectory
+from iltd3_nav.sim.world import World, WorldError, load_world
+
+WORLD = "test"
+READY_TIMEOUT = 90.0  # s of wall time for both nodes to come up (torch and the model load on a busy machine)
+SLACK = 30.0  # s of wall time beyond an episode's simulated time limit before the demo gives up on it
+
+
+class DemoError(Exception):
+    """Something that stops the demo (not a failed goal): the message says what and where to look."""
+
+
+@dataclass(frozen=True)
+class Options:
+    runs: list[int]
+    speed_up: float
+    model: Path
+    out: Path
+    beams: int
+    domain_id: int
+
+
+def parse_args(argv: list[str]) -> Options:
+    parser = argparse.ArgumentParser(prog="iltd3 demo", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--goals", type=int, default=5, help="how many goals (fixed test-world runs) to drive "
+                        "(default 5)")
+    parser.add_argument("--first-run", type=int, default=0, help="index of the first test-world run (default 0); "
+                        "the demo drives runs first-run, first-run + 1, ...")
+    parser.add_argument("--speed-up", type=float, default=4.0, help="simulated seconds per wall-clock second "
+                        "(default 4; the navigator follows /clock)")
+    parser.add_argument("--model", type=Path, default=None, help="exported policy (default: the shipped "
+                        "models/iltd3.pt)")
+    parser.add_argument("--out", type=Path, default=Path("demo"), help="output folder for the PNG, results.json "
+                        "and node logs (default ./demo)")
+    parser.add_argument("--beams", type=int, default=1800, help="simulated lidar beams (default 1800, the paper's)")
+    parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the demo's nodes "
+                        "(default: $ROS_DOMAIN_ID, else 42)")
+    args = parser.parse_args(argv)
+    world = load_world(WORLD)
+    if args.goals < 1:
+        parser.error("--goals must be >= 1")
+    if not 0 <= args.first_run < len(world.runs):
+        parser.error(f"--first-run must be in 0..{len(world.runs) - 1}")
+    if not (math.isfinite(args.speed_up) and args.speed_up > 0):
+        parser.error("--speed-up must be > 0")
+    if args.beams < 8:
+        parser.error("--beams must be >= 8")
+    domain = args.domain_id if args.domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", 42))
+    if not 0 <= domain <= 232:
+        parser.error("--domain-id must be in 0..232")
+    if args.model is None:
+        from iltd3_nav.nodes.navigator import default_model_path
+
+        args.model = default_model_path()
+    if not args.model.is_file():
+        parser.error(f"model {args.model} does not exist: train and export one (`iltd3 train`, `iltd3 export`) "
+                     "or pass --model")
+    runs = [(args.first_run + k) % len(world.runs) for k in range(args.goals)]
+    return Options(runs, args.speed_up, args.model.resolve(), args.out, args.beams, domain)
+
+
+def executable(name: str) -> str:
+    """The installed node, resolved the way ``ros2 run iltd3_nav NAME`` resolves it."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+    try:
+        path = Path(get_package_prefix("iltd3_nav")) / "lib" / "iltd3_nav" / name
+    except PackageNotFoundError:
+        raise DemoError("iltd3_nav is not in the ament index: run `make demo`, or `make build` and "
+                        "`source install/setup.bash` first") from None
+    if not path.exists():
+        raise DemoError(f"{path} is missing: rebuild with `make build`")
+    return str(path)
+
+
+class Nodes:
+    """The simulator and navigator processes, logging into the output folder; stopped (SIGINT) on exit."""
+
+    def __init__(self, options: Options, env: dict[str, str]) -> None:
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs = {name: options.out / f"{name}.log" for name in ("sim", "navigator")}
+        params = {
+            "sim": {"world": WORLD, "run": options.runs[0], "speed_up": options.speed_up, "beams": options.beams,
+                    "on_done": "hold", "publish_goal": True},
+            "navigator": {"model_path": str(options.model), "use_sim_time": True},
+        }
+        commands = {name: [executable(name), "--ros-args", *(arg for key, value in values.items()
+                                                                 for arg in ("-p", f"{key}:={_ros_value(value)}"))]
+                    for name, values in params.items()}
+        for name, command in commands.items():
+            with self.logs[name].open("w") as log:
+                self.procs[name] = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+    def check_alive(self) -> None:
+        for name, proc in self.procs.items():
+            if proc.poll() is not None:
+                tail = self.logs[name].read_text().strip().splitlines()[-3:]
+                raise DemoError(f"{name} exited with code {proc.returncode}: " + " | ".join(tail)
+                                + f" (log: {self.logs[name]})")
+
+    def stop(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 10.0
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def _ros_value(value) -> str:
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+class Operator:
+    """The demo's own ROS node: sends resets, records what the simulator reports."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from nav_msgs.msg import Odometry
+        from rclpy.qos import DurabilityPolicy, QoSProfile
+        from std_msgs.msg import String
+        from visualization_msgs.msg import MarkerArray
+
+        self.rclpy = rclpy
+        self.node = rclpy.create_node("iltd3_demo")
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.String = String
+        self.reset_pub = self.node.create_publisher(String, "/sim/reset", 10)
+        self.poses: list[tuple[int, tuple[float, float, float]]] = []  # (stamp ns, pose)
+        self.obstacles: list[tuple[int, np.ndarray]] = []
+        self.episodes: list[dict] = []
+        self.outcomes: list[dict] = []
+        self.navigator_status: dict | None = None
+        self.node.create_subscription(Odometry, "/odom", self._on_odom, 10)
+        self.node.create_subscription(MarkerArray, "/sim/obstacles", self._on_obstacles, 10)
+        self.node.create_subscription(String, "/sim/episode", lambda m: self.episodes.append(json.loads(m.data)),
+                                      latched)
+        self.node.create_subscription(String, "/sim/outcome", lambda m: self.outcomes.append(json.loads(m.data)), 10)
+        self.node.create_subscription(String, "/navigator/status", self._on_status, latched)
+
+    def _on_odom(self, msg) -> None:
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+        self.poses.append((_nanoseconds(msg.header.stamp), (p.x, p.y, yaw)))
+
+    def _on_obstacles(self, msg) -> None:
+        if msg.markers:
+            stamp = _nanoseconds(msg.markers[0].header.stamp)
+            self.obstacles.append((stamp, np.array([(m.pose.position.x, m.pose.position.y) for m in msg.markers])))
+
+    def _on_status(self, msg) -> None:
+        self.navigator_status = json.loads(msg.data)
+
+    def wait(self, predicate: Callable[[], bool], timeout: float, nodes: Nodes) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            nodes.check_alive()
+            self.rclpy.spin_once(self.node, timeout_sec=0.05)
+        return predicate()
+
+    def wait_ready(self, nodes: Nodes) -> None:
+        """Both nodes up and connected: the navigator has loaded its model and listens for goals."""
+        ready = self.wait(lambda: self.navigator_status is not None and self.episodes
+                          and self.reset_pub.get_subscription_count() >= 1
+                          and self.node.count_subscribers("/goal_pose") >= 1, READY_TIMEOUT, nodes)
+        if not ready:
+            raise DemoError(f"the nodes did not come up within {READY_TIMEOUT:g} s (logs: {nodes.logs['sim']}, "
+                            f"{nodes.logs['navigator']})")
+
+    def drive(self, run: int, world: World, speed_up: float, nodes: Nodes) -> tuple[Trajectory, dict]:
+        """Reset the simulator to ``run``, wait for the episode's outcome; returns what happened."""
+        seen = len(self.episodes)
+        self.reset_pub.publish(self.String(data=json.dumps({"run": run})))
+        if not self.wait(lambda: len(self.episodes) > seen, 10.0, nodes):
+            raise DemoError("the simulator did not start the episode (no /sim/episode after /sim/reset)")
+        episode = self.episodes[-1]
+        done = len(self.outcomes)
+
+        def ended() -> bool:
+            return any(o["episode"] == episode["episode"] for o in self.outcomes[done:])
+
+        if not self.wait(ended, world.time_limit / speed_up + SLACK, nodes):
+            raise DemoError(f"run {run} did not end within its time limit: is the machine overloaded? "
+                            f"(logs in {nodes.logs['sim'].parent})")
+        report = next(o for o in self.outcomes[done:] if o["episode"] == episode["episode"])
+        t0, t1 = round(episode["stamp"] * 1e9), round(report["stamp"] * 1e9)
+        poses = np.array([p for t, p in self.poses if t0 < t <= t1] or [report["start"]])
+        obstacles = [o for t, o in self.obstacles if t0 < t <= t1]
+        trajectory = Trajectory(
+            run=run, poses=np.vstack([report["start"], poses]),
+            obstacles=np.stack(obstacles) if obstacles else np.zeros((0, len(world.moving), 2)),
+            goal=np.array(report["goal"]), outcome=report["outcome"], time_s=report["time_s"],
+            reward=report["return"], path_length=report["path_length_m"], min_clearance=report["min_clearance_m"])
+        return trajectory, report
+
+    def close(self) -> None:
+        self.node.destroy_node()
+
+
+def _nanoseconds(stamp) -> int:
+    """Stamps compared as integers: the simulator's steps are whole nanoseconds, floats would blur them."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def save_figure(world: World, trajectories: list[Trajectory], path: Path) -> Path:
+    """All goals in one picture: the map, each run's path coloured by outcome, its start and goal numbered."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    from iltd3_nav.sim.render import OUTCOME_COLOURS, draw_trajectory, draw_world
+
+    fig, ax = plt.subplots(figsize=(7.5, 7.5))
+    draw_world(ax, world)
+    for t in trajectories:
+        draw_trajectory(ax, t)
+        ax.annotate(str(t.run), t.poses[0, :2], textcoords="offset points", xytext=(4, 4), fontsize=8)
+        ax.annotate(str(t.run), t.goal, textcoords="offset points", xytext=(5, -9), fontsize=8, color="tab:green")
+    handles = [Line2D([], [], color=c, label=o) for o, c in OUTCOME_COLOURS.items() if o]
+    handles += [Line2D([], [], color="tab:purple", lw=0.8, label="moving obstacles"),
+                Line2D([], [], ls="", marker="o", color="tab:blue", label="start"),
+                Line2D([], [], ls="", marker="*", ms=10, color="tab:green", label="goal")]
+    ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.9)
+    reached = sum(t.outcome == "reached" for t in trajectories)
+    ax.set_title(f"iltd3 demo: {world.name} world, {reached}/{len(trajectories)} goals reached (run numbers)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def run_demo(options: Options) -> int:
+    import rclpy
+    from tqdm import tqdm
+
+    world = load_world(WORLD)
+    options.out.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "ROS_DOMAIN_ID": str(options.domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    os.environ.update(ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"], ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    print(f"iltd3 demo: model {options.model}, {WORLD} world runs {options.runs}, speed-up {options.speed_up:g}, "
+          f"ROS domain {options.domain_id}; node logs in {options.out}/")
+    nodes = Nodes(options, env)
+    rclpy.init()
+    operator = Operator()
+    results: list[dict] = []
+    trajectories: list[Trajectory] = []
+    try:
+        operator.wait_ready(nodes)
+        header = f"{'run':>4}  {'outcome':<9}  {'time s':>6}  {'path m':>6}  {'min clearance m':>15}"
+        print(header)
+        with tqdm(options.runs, unit="goal", desc="demo", file=sys.stderr, leave=False) as bar:
+            for run in bar:
+                trajectory, report = operator.drive(run, world, options.speed_up, nodes)
+                trajectories.append(trajectory)
+                results.append({k: report[k] for k in ("run", "outcome", "time_s", "path_length_m",
+                                                       "min_clearance_m", "start", "goal")})
+                bar.write(f"{run:>4}  {report['outcome']:<9}  {report['time_s']:>6.1f}  "
+                          f"{report['path_length_m']:>6.2f}  {report['min_clearance_m']:>15.2f}", file=sys.stdout)
+    finally:
+        operator.close()
+        rclpy.try_shutdown()
+        nodes.stop()
+    figure = save_figure(world, trajectories, options.out / "trajectories.png")
+    (options.out / "results.json").write_text(json.dumps(
+        {"model": str(options.model), "world": WORLD, "speed_up": options.speed_up, "beams": options.beams,
+         "goals": results}, indent=2) + "\n")
+    reached = [r for r in results if r["outcome"] == "reached"]
+    mean_time = f", mean time {np.mean([r['time_s'] for r in reached]):.1f} s" if reached else ""
+    print(f"reached {len(reached)}/{len(results)} goals{mean_time}; figure {figure}, "
+          f"results {options.out / 'results.json'}")
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    try:
+        options = parse_args(argv)
+        return run_demo(options)
+    except (DemoError, WorldError) as error:
+        print(f"iltd3 demo: error: {error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("iltd3 demo: interrupted", file=sys.stderr)
+        return 130
