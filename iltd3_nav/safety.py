@@ -50,8 +50,8 @@ class SafetyConfig:
     limits: ActionLimits = field(default_factory=ActionLimits)
     stale_timeout: float = 0.5
     goal_tolerance: float = 0.3
-    stop_distance: float = 0.25
-    stop_half_width: float = 0.15
+    stop_distance: float = 0.3
+    stop_half_width: float = 0.2
     max_linear_accel: float = 0.0  # m/s^2; 0 disables limiting
     max_angular_accel: float = 0.0  # rad/s^2; 0 disables limiting
 
@@ -117,8 +117,9 @@ def inspect_scan(
     ``range_min``); a scan whose geometry or data the policy cannot use gets ``problem`` set.
     """
     r = np.asarray(ranges, dtype=np.float64).reshape(-1)
-    values = (angle_min, angle_increment, range_min, range_max, yaw_offset)
-    if not all(math.isfinite(v) for v in values[:3] + values[4:]) or angle_increment == 0.0:
+    last_bearing = angle_min + max(r.size - 1, 0) * angle_increment
+    angles = (angle_min, angle_increment, yaw_offset, last_bearing)
+    if not all(math.isfinite(a) for a in angles) or angle_increment == 0.0:
         problem = f"bad scan angles (angle_min={angle_min}, angle_increment={angle_increment})"
     elif not (range_min >= 0.0 and range_max > range_min):
         problem = f"bad scan limits (range_min={range_min}, range_max={range_max})"
@@ -236,9 +237,10 @@ class Supervisor:
 
     def watchdog(self, now: float) -> Decision | None:
         """For a timer: a stop decision when input went stale while a goal is active (scans drive
-        ``decide``, so without this a vanished lidar would leave the last command standing)."""
+        ``decide``, so without this a vanished lidar would leave the last command standing), or once
+        when the goal went away (cancel), so the stop goes out without waiting for a scan."""
         fault = self._precheck(now)
-        if fault is None or fault[0] in (State.IDLE, State.REACHED):
+        if fault is None or (fault[0] in (State.IDLE, State.REACHED) and fault == self._last):
             return None
         return self._stop(now, *fault)
 

@@ -79,6 +79,7 @@ def test_inspect_scan_encodings():
     (dict(ranges=np.array([])), "scan has no beams"),
     (dict(angle_increment=0.0), "bad scan angles"),
     (dict(angle_min=math.nan), "bad scan angles"),
+    (dict(angle_increment=1e308), "bad scan angles"),  # finite, but the last bearing overflows
     (dict(range_min=-1.0), "bad scan limits"),
     (dict(range_max=0.05), "bad scan limits"),
     (dict(range_max=math.nan), "bad scan limits"),
@@ -169,7 +170,10 @@ def test_watchdog_fires_only_when_stale_with_an_active_goal():
     assert (stop.state, stop.v, stop.w, stop.changed) == (State.STALE_INPUT, 0.0, 0.0, True)
     assert not sup.watchdog(0.7).changed  # logged once per change, not per tick
     sup.cancel()
-    assert sup.watchdog(5.0) is None
+    cancelled = sup.watchdog(5.0)  # the stop goes out once at once, then the idle robot is left alone
+    assert (cancelled.state, cancelled.v, cancelled.changed, cancelled.active) == (State.IDLE, 0.0, True, False)
+    assert sup.watchdog(5.1) is None
+    assert Supervisor(SafetyConfig()).watchdog(0.0) is None
 
 
 def test_bad_scan_and_bad_odometry_are_errors_that_recover():

@@ -1,0 +1,361 @@
+"""``ros2 run iltd3_nav navigator``: the exported policy driving a robot from /scan and /odom to a goal.
+
+A thin adapter: ``iltd3_nav.runtime.NavigationPolicy`` turns scans into velocities (it owns the history),
+``iltd3_nav.safety.Supervisor`` decides what may go to the motors. This file only converts messages.
+
+Topics (names are parameters; remaps work too):
+  in   /scan        sensor_msgs/LaserScan        sensor-data QoS (best effort; reliable publishers connect too)
+  in   /odom        nav_msgs/Odometry            best effort (matches reliable and best-effort publishers)
+  in   /goal_pose   geometry_msgs/PoseStamped    a goal in the odometry frame; an empty frame_id cancels
+  in   ~/cancel     std_msgs/Empty               cancel the goal (/navigator/cancel)
+  out  /cmd_vel     geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``
+  out  ~/status     std_msgs/String              JSON {"state", "distance", "detail"}, latched (transient local)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import rclpy
+import torch
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
+from sensor_msgs.msg import LaserScan
+from std_msgs.msg import Empty, String
+
+from iltd3_nav.runtime import ModelError, NavigationPolicy
+from iltd3_nav.safety import (
+    Decision,
+    SafetyConfig,
+    ScanReport,
+    State,
+    Supervisor,
+    clamp_limits,
+    inspect_scan,
+)
+from iltd3_nav.sim.robot import ActionLimits
+
+NODE_NAME = "navigator"
+SOURCE_MODEL = Path(__file__).resolve().parents[2] / "models" / "iltd3.pt"
+WATCHDOG_PERIOD = 0.05  # s; the stale-input stop goes out at most this late after the timeout
+STATUS_PERIOD = 0.5  # s; status heartbeat besides the immediate message on every state change
+PROBE_STEPS = 3  # start-up calls: prove the model runs, and let TorchScript optimise before the first scan
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: str | bool | float
+    help: str
+
+
+PARAMETERS = (
+    Param("model_path", "", "exported policy file; empty: the shipped share/iltd3_nav/models/iltd3.pt"),
+    Param("scan_topic", "/scan", "sensor_msgs/LaserScan input (sensor-data QoS)"),
+    Param("odom_topic", "/odom", "nav_msgs/Odometry input"),
+    Param("goal_topic", "/goal_pose", "geometry_msgs/PoseStamped goals (RViz 2D Goal Pose); empty frame_id cancels"),
+    Param("cmd_vel_topic", "/cmd_vel", "velocity command output"),
+    Param("cmd_vel_stamped", False, "publish TwistStamped (Jazzy diff_drive_controller, TurtleBot 3) instead of Twist"),
+    Param("cmd_vel_frame_id", "base_link", "header.frame_id of stamped commands"),
+    Param("odom_frame", "odom", "the frame goals must be in (mapless: the odometry frame; no tf2)"),
+    Param("trust_goal_frame", False, "accept goals in any frame as odometry coordinates (only if the frames coincide)"),
+    Param("goal_x", math.nan, "start-up goal x (m, odometry frame); NaN: wait for /goal_pose"),
+    Param("goal_y", math.nan, "start-up goal y (m, odometry frame); NaN: wait for /goal_pose"),
+    Param("goal_tolerance", 0.3, "m; the goal counts as reached within this distance"),
+    Param("max_linear_velocity", 0.0, "m/s cap on |v|, clamped to the model's limits; 0: the model's v_max"),
+    Param("max_angular_velocity", 0.0, "rad/s cap on |w|, clamped to the model's limits; 0: the model's w_max"),
+    Param("max_linear_acceleration", 0.0, "m/s^2 limit on policy commands; 0: off (stops are never smoothed)"),
+    Param("max_angular_acceleration", 0.0, "rad/s^2 limit on policy commands; 0: off"),
+    Param("lidar_yaw_offset", 0.0, "rad added to every beam bearing (lidar mounted rotated about z)"),
+    Param("zero_range_means", "invalid", "how the driver's 0.0 ranges read: invalid | no_return | too_close"),
+    Param("above_max_range_means", "no_return", "ranges > range_max read as: no_return | invalid"),
+    Param("stale_timeout", 0.5, "s; scan or odometry older than this stops the robot"),
+    Param("stop_distance", 0.3, "m from the lidar; a valid return this close in the travel corridor stops v"),
+    Param("stop_half_width", 0.2, "m; half width of that corridor (the robot's half width; sim robot: 0.2)"),
+    Param("control_mode", "scan", "scan: decide on every scan | period: on a timer at the model's control period"),
+)
+CHOICES = {
+    "zero_range_means": ("invalid", "no_return", "too_close"),
+    "above_max_range_means": ("no_return", "invalid"),
+    "control_mode": ("scan", "period"),
+}
+
+
+class StartupError(Exception):
+    """A configuration or model problem: the node logs this one line and exits."""
+
+
+def default_model_path() -> Path:
+    """The shipped model from the ament index (installed package), else the source tree's models/iltd3.pt."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+    try:
+        installed = Path(get_package_share_directory("iltd3_nav")) / "models" / "iltd3.pt"
+    except PackageNotFoundError:
+        return SOURCE_MODEL
+    return installed if installed.exists() or not SOURCE_MODEL.exists() else SOURCE_MODEL
+
+
+def load_policy(path: Path) -> tuple[NavigationPolicy, ActionLimits]:
+    """Load and probe the model: a file that loads but cannot act on a plain scan is refused at start."""
+    try:
+        policy = NavigationPolicy.load(path)
+        limits = ActionLimits.from_dict(policy.metadata["action_limits"])
+        beams = 360
+        for step in range(PROBE_STEPS):
+            v, w = policy.act(np.full(beams, 2.0), -math.pi, 2 * math.pi / beams, 0.1, 10.0,
+                              pose=(0.0, 0.0, 0.0), goal=(1.0, 0.0), stamp=step * policy.period)
+        policy.reset()
+    except ModelError as error:
+        raise StartupError(f"cannot start: {one_line(str(error))}") from None
+    except Exception as error:  # anything else the file makes the runtime do is a model problem too
+        raise StartupError(f"cannot start: {path}: model is unusable: {one_line(f'{type(error).__name__}: {error}')}"
+                           ) from None
+    if not (math.isfinite(v) and math.isfinite(w)):
+        raise StartupError(f"cannot start: model {path} returns non-finite commands")
+    return policy, limits
+
+
+def one_line(message: str) -> str:
+    """A refusal is one log line; TorchScript errors span dozens: keep the first line and the final error."""
+    lines = [line.strip() for line in message.splitlines() if line.strip()]
+    if len(lines) <= 1:
+        return message.strip()
+    cause = next((line for line in reversed(lines) if "Error" in line), lines[-1])
+    return f"{lines[0]} ... {cause}"
+
+
+def yaw_of(q) -> float:
+    """Yaw (rad) of a geometry_msgs/Quaternion."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+class NavigatorNode(Node):
+    """Declares the parameters, loads the model, wires topics to the Supervisor. Raises StartupError."""
+
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        try:
+            self._setup()
+        except StartupError:
+            self.destroy_node()
+            raise
+
+    def _setup(self) -> None:
+        for p in PARAMETERS:  # dynamic typing: a wrong type reaches our one-line check, not a traceback
+            self.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.help, dynamic_typing=True))
+        values = {p.name: self._typed(p) for p in PARAMETERS}
+        get = values.__getitem__
+        for name, choices in CHOICES.items():
+            if get(name) not in choices:
+                raise StartupError(f"cannot start: parameter {name}={get(name)!r}, expected one of {choices}")
+        self.scan_options = dict(yaw_offset=float(get("lidar_yaw_offset")),
+                                 zero_means=get("zero_range_means"), above_max_means=get("above_max_range_means"))
+        self.odom_frame, self.trust_goal_frame = get("odom_frame"), bool(get("trust_goal_frame"))
+        self.stamped, self.cmd_frame = bool(get("cmd_vel_stamped")), get("cmd_vel_frame_id")
+
+        path = Path(get("model_path")).expanduser() if get("model_path") else default_model_path()
+        self.policy, model_limits = load_policy(path)
+        try:
+            limits = clamp_limits(model_limits, float(get("max_linear_velocity")), float(get("max_angular_velocity")))
+            config = SafetyConfig(
+                limits=limits, stale_timeout=float(get("stale_timeout")), goal_tolerance=float(get("goal_tolerance")),
+                stop_distance=float(get("stop_distance")), stop_half_width=float(get("stop_half_width")),
+                max_linear_accel=float(get("max_linear_acceleration")),
+                max_angular_accel=float(get("max_angular_acceleration")))
+        except ValueError as error:
+            raise StartupError(f"cannot start: {error}") from None
+        for name, asked, used in (("max_linear_velocity", get("max_linear_velocity"), limits.v_max),
+                                  ("max_angular_velocity", get("max_angular_velocity"), limits.w_max)):
+            if asked > used:
+                self.get_logger().warning(f"{name}={asked:g} is above the model's limit: using {used:g}")
+        self.supervisor = Supervisor(config)
+
+        self.cmd_pub = self.create_publisher(TwistStamped if self.stamped else Twist, get("cmd_vel_topic"), 10)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.status_pub = self.create_publisher(String, "~/status", latched)
+        self.create_subscription(LaserScan, get("scan_topic"), self.on_scan, qos_profile_sensor_data)
+        self.create_subscription(Odometry, get("odom_topic"), self.on_odom, qos_profile_sensor_data)
+        self.create_subscription(PoseStamped, get("goal_topic"), self.on_goal, 10)
+        self.create_subscription(Empty, "~/cancel", self.on_cancel, 10)
+        self.create_timer(WATCHDOG_PERIOD, self.on_watchdog)
+        self.create_timer(STATUS_PERIOD, self.publish_status)
+        self.latest_scan: LaserScan | None = None
+        self.period_mode = get("control_mode") == "period"
+        if self.period_mode:
+            self.create_timer(float(self.policy.metadata["control_period"]), self.on_control_timer)
+
+        if math.isfinite(get("goal_x")) and math.isfinite(get("goal_y")):
+            self.start_goal(float(get("goal_x")), float(get("goal_y")))
+        self.get_logger().info(
+            f"model {path} ({self.policy.metadata.get('algorithm', '?')}); limits v in [{limits.v_min:g}, "
+            f"{limits.v_max:g}] m/s, |w| <= {limits.w_max:g} rad/s; deciding per {get('control_mode')}")
+        self.publish_status()
+
+    def _typed(self, p: Param) -> str | bool | float:
+        """The parameter's value in the default's type (integers pass for floats: ``goal_x:=2``)."""
+        value = self.get_parameter(p.name).value
+        if isinstance(p.default, float) and isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        if type(value) is not type(p.default):
+            raise StartupError(f"cannot start: parameter {p.name}={value!r} must be a {type(p.default).__name__}")
+        return value
+
+    # --- inputs -------------------------------------------------------------------------------------
+    def now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def on_scan(self, msg: LaserScan) -> None:
+        now = self.now()
+        self.supervisor.on_scan(now)
+        if self.period_mode:
+            self.latest_scan = msg
+        else:
+            self.control(msg, now)
+
+    def on_control_timer(self) -> None:
+        if self.latest_scan is not None:
+            self.control(self.latest_scan, self.now())
+
+    def on_odom(self, msg: Odometry) -> None:
+        p = msg.pose.pose
+        self.supervisor.on_odometry(self.now(), p.position.x, p.position.y, yaw_of(p.orientation))
+
+    def on_goal(self, msg: PoseStamped) -> None:
+        frame, x, y = msg.header.frame_id, msg.pose.position.x, msg.pose.position.y
+        if frame == "":
+            self.on_cancel(Empty())
+        elif frame != self.odom_frame and not self.trust_goal_frame:
+            self.get_logger().error(
+                f"goal refused: frame '{frame}' is not the odometry frame '{self.odom_frame}' (mapless, no tf2); "
+                "send it in the odometry frame, or set trust_goal_frame:=true if the frames coincide")
+        elif not (math.isfinite(x) and math.isfinite(y)):
+            self.get_logger().error(f"goal refused: position ({x}, {y}) is not finite")
+        else:
+            self.start_goal(x, y)
+
+    def on_cancel(self, _msg: Empty) -> None:
+        if self.supervisor.goal is not None:
+            self.get_logger().info("goal cancelled")
+        self.supervisor.cancel()
+        self.on_watchdog()
+
+    def start_goal(self, x: float, y: float) -> None:
+        self.supervisor.set_goal(x, y)
+        self.policy.reset()  # a new goal is a new episode: no history from the last one
+        self.get_logger().info(f"new goal ({x:.2f}, {y:.2f}) in '{self.odom_frame}'")
+
+    # --- decisions ----------------------------------------------------------------------------------
+    def control(self, msg: LaserScan, now: float) -> None:
+        ranges = np.frombuffer(msg.ranges, dtype=np.float32) if len(msg.ranges) else np.zeros(0, np.float32)
+        geometry = (msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max)
+        try:
+            report = inspect_scan(ranges, *geometry, stop_half_width=self.supervisor.config.stop_half_width,
+                                  **self.scan_options)
+        except Exception as error:  # last resort: nothing a driver sends may kill the node and leave v standing
+            report = ScanReport(0, 0.0, 0.0, False, f"unreadable scan: {type(error).__name__}: {error}")
+        decision = self.supervisor.decide(
+            now, report,
+            lambda pose, goal: self.policy.act(ranges, *geometry, pose=pose, goal=goal, stamp=now, **self.scan_options))
+        self.send(decision)
+
+    def on_watchdog(self) -> None:
+        decision = self.supervisor.watchdog(self.now())
+        if decision is not None:
+            self.send(decision)
+
+    def send(self, decision: Decision) -> None:
+        """Commands go out on every decision while a goal is active, and once when it ends; an idle robot is
+        left alone so teleoperation is not fought."""
+        if decision.active or decision.changed:
+            self.publish_command(decision.v, decision.w)
+        if decision.changed:
+            text = f"{decision.state}: {decision.detail}"
+            # One call site per severity: rclpy refuses to log at two severities from one line.
+            if decision.state == State.ERROR:
+                self.get_logger().error(text)
+            elif decision.state in (State.BLOCKED, State.STALE_INPUT):
+                self.get_logger().warning(text)
+            else:
+                self.get_logger().info(text)
+            self.publish_status()
+
+    def publish_command(self, v: float, w: float) -> None:
+        twist = Twist()
+        twist.linear.x, twist.angular.z = v, w
+        if self.stamped:
+            msg = TwistStamped(twist=twist)
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.frame_id = self.cmd_frame
+            self.cmd_pub.publish(msg)
+        else:
+            self.cmd_pub.publish(twist)
+
+    def publish_status(self) -> None:
+        self.status_pub.publish(String(data=json.dumps(self.supervisor.status(), separators=(",", ":"))))
+
+    def stop(self) -> None:
+        """One last zero command on shutdown, so the robot does not coast on the last policy output."""
+        self.publish_command(0.0, 0.0)
+        self.cmd_pub.wait_for_all_acked(Duration(seconds=0.5))  # do not exit before the stop is delivered
+
+
+def usage() -> str:
+    width = max(len(p.name) for p in PARAMETERS)
+    lines = [
+        "usage: ros2 run iltd3_nav navigator [--ros-args -p NAME:=VALUE ... | --params-file navigator.yaml]",
+        "",
+        "Drives a differential-drive robot to a goal with the exported IL-TD3 policy (mapless, 2D lidar).",
+        "Goals: /goal_pose (PoseStamped in the odometry frame) or goal_x/goal_y; cancel: /navigator/cancel",
+        "(std_msgs/Empty) or a goal with an empty frame_id. Status: /navigator/status (JSON).",
+        "",
+        "parameters:",
+    ]
+    lines += [f"  {p.name:<{width}}  {p.help} (default {p.default!r})" for p in PARAMETERS]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv if argv is None else argv
+    extra = remove_ros_args(argv)[1:]
+    if any(a in ("-h", "--help") for a in extra):
+        print(usage())
+        return 0
+    if extra:
+        print(f"navigator: unexpected arguments {extra} (parameters go after --ros-args)\n\n{usage()}",
+              file=sys.stderr)
+        return 2
+    torch.set_num_threads(1)  # a small network per scan: threads cost more than they give, and starve the DDS
+    # Our own signal handling: SIGINT and SIGTERM end the spin with the context intact, so a last zero goes out.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = NavigatorNode()
+    except StartupError as error:
+        rclpy.logging.get_logger(NODE_NAME).fatal(str(error))
+        rclpy.try_shutdown()
+        return 1
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if rclpy.ok():
+            node.stop()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+

@@ -1,0 +1,33 @@
+"""``ros2 launch iltd3_nav navigator.launch.py [params_file:=my_robot.yaml] [use_sim_time:=true]``.
+
+Starts the navigator with a parameters file (default: the package's config/navigator.yaml). Topic names,
+stamped commands, limits and the model path are parameters in that file; copy it for your robot.
+"""
+
+from launch import LaunchDescription  # noqa: I001 (ruff reads the launch/ folder as first-party)
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+from launch_ros.substitutions import FindPackageShare
+
+
+def generate_launch_description() -> LaunchDescription:
+    default_params = PathJoinSubstitution([FindPackageShare("iltd3_nav"), "config", "navigator.yaml"])
+    return LaunchDescription([
+        DeclareLaunchArgument("params_file", default_value=default_params,
+                              description="navigator parameters (YAML); see config/navigator.yaml"),
+        DeclareLaunchArgument("use_sim_time", default_value="false",
+                              description="follow /clock (simulators, bag replay)"),
+        Node(
+            package="iltd3_nav",
+            executable="navigator",
+            name="navigator",
+            output="screen",
+            emulate_tty=True,
+            parameters=[
+                LaunchConfiguration("params_file"),
+                {"use_sim_time": ParameterValue(LaunchConfiguration("use_sim_time"), value_type=bool)},
+            ],
+        ),
+    ])

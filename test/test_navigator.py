@@ -1,0 +1,401 @@
+"""The navigator node: its files, start-up refusals, behaviour over real DDS, and a fuzz of its scan handler.
+
+DDS tests run the installed executable (as ``ros2 run`` would) against an in-process rig node on this
+test's own ROS_DOMAIN_ID, with an untrained exported policy of the real architecture.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import math
+import subprocess
+import time
+import zipfile
+from array import array
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from conftest import REPO, executable, wait_for
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+rclpy = pytest.importorskip("rclpy")
+
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data  # noqa: E402
+from sensor_msgs.msg import LaserScan  # noqa: E402
+from std_msgs.msg import Empty, String  # noqa: E402
+
+from iltd3_nav.export import export_random_policy  # noqa: E402
+from iltd3_nav.nodes.navigator import PARAMETERS, NavigatorNode, main  # noqa: E402
+
+LIMITS = (0.0, 0.5, 1.0)  # v_min, v_max, w_max of export_random_policy's models
+STALE_TIMEOUT = 0.5
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory) -> Path:
+    return export_random_policy(tmp_path_factory.mktemp("model") / "random.pt")
+
+
+def scan_message(beams: int = 360, distance: float = 3.0) -> LaserScan:
+    msg = LaserScan()
+    msg.header.frame_id = "laser"
+    msg.angle_min, msg.angle_increment = -math.pi, 2 * math.pi / beams
+    msg.range_min, msg.range_max = 0.1, 10.0
+    msg.ranges = np.full(beams, distance, dtype=np.float32)
+    return msg
+
+
+def odom_message(x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> Odometry:
+    msg = Odometry()
+    msg.header.frame_id, msg.child_frame_id = "odom", "base_link"
+    msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
+    msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+    return msg
+
+
+def within_limits(v: float, w: float) -> bool:
+    return math.isfinite(v) and math.isfinite(w) and LIMITS[0] <= v <= LIMITS[1] and abs(w) <= LIMITS[2]
+
+
+# --- files: parameters, launch ------------------------------------------------------------------------
+
+def test_params_file_documents_every_parameter_with_its_default():
+    text = (REPO / "config" / "navigator.yaml").read_text()
+    params = yaml.safe_load(text)["navigator"]["ros__parameters"]
+    declared = {p.name: p.default for p in PARAMETERS}
+    unset = {name for name, default in declared.items() if isinstance(default, float) and math.isnan(default)}
+    assert set(params) == set(declared) - unset
+    assert all(params[name] == declared[name] for name in params)
+    assert all(f"# {name}:" in text for name in unset)  # NaN defaults are documented, commented out
+
+
+def test_help_lists_every_parameter(capsys):
+    assert main(["navigator", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(p.name in out for p in PARAMETERS)
+    assert main(["navigator", "--bogus"]) == 2
+
+
+def test_launch_file_builds_a_launch_description():
+    path = REPO / "launch" / "navigator.launch.py"
+    source = path.read_text()
+    compile(source, str(path), "exec")
+    try:
+        import launch_ros  # noqa: F401  (only a real ROS 2 install has it)
+
+        from launch import LaunchDescription
+    except ImportError:
+        tree = ast.parse(source)
+        names = {node.name for node in tree.body if isinstance(node, ast.FunctionDef)}
+        assert "generate_launch_description" in names
+        assert "navigator.yaml" in source and (REPO / "config" / "navigator.yaml").exists()
+        assert 'executable="navigator"' in source
+        return
+    namespace: dict = {}
+    exec(compile(source, str(path), "exec"), namespace)
+    assert isinstance(namespace["generate_launch_description"](), LaunchDescription)
+
+
+# --- start-up refusals ----------------------------------------------------------------------------------
+
+def mismatched_model(model: Path, out: Path) -> Path:
+    """The same network with metadata claiming 40 sectors: the file loads, the network cannot take it."""
+    import torch
+
+    extra = {"metadata.json": ""}
+    module = torch.jit.load(str(model), _extra_files=extra)
+    metadata = json.loads(extra["metadata.json"])
+    metadata["observation"]["sectors"] = 40
+    torch.jit.save(module, str(out), _extra_files={"metadata.json": json.dumps(metadata)})
+    return out
+
+
+def test_bad_model_refuses_to_start_with_one_clear_line(launch, model, tmp_path):
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a model at all")
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(model.read_bytes()[: model.stat().st_size // 2])
+    cases = {
+        tmp_path / "missing.pt": "no such model file",
+        garbage: "not an exported model",
+        truncated: "not an exported model",
+        mismatched_model(model, tmp_path / "mismatched.pt"): "does not run with its metadata",
+    }
+    assert not zipfile.is_zipfile(truncated)
+    procs = {path: launch([*executable("navigator"), "--ros-args", "-p", f"model_path:={path}"])
+             for path in cases}
+    for path, reason in cases.items():
+        out, _ = procs[path].communicate(timeout=60)
+        lines = out.strip().splitlines()
+        assert procs[path].returncode == 1, out
+        assert len(lines) == 1, out
+        assert str(path) in lines[0] and reason in lines[0] and "Traceback" not in out
+
+
+# --- over real DDS --------------------------------------------------------------------------------------
+
+class Rig:
+    """Plays lidar and odometry to the navigator and records what it sends."""
+
+    def __init__(self, stamped: bool = False) -> None:
+        rclpy.init()
+        self.node = rclpy.create_node("navigator_test_rig")
+        self.scan_pub = self.node.create_publisher(LaserScan, "/scan", qos_profile_sensor_data)
+        self.odom_pub = self.node.create_publisher(Odometry, "/odom", 10)
+        self.goal_pub = self.node.create_publisher(PoseStamped, "/goal_pose", 10)
+        self.cancel_pub = self.node.create_publisher(Empty, "/navigator/cancel", 10)
+        self.commands: list[tuple[float, float, float]] = []  # (receive time, v, w)
+        self.status: list[dict] = []
+        cmd_type = TwistStamped if stamped else Twist
+        self.node.create_subscription(cmd_type, "/cmd_vel", self._on_cmd, 10)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node.create_subscription(String, "/navigator/status", self._on_status, latched)
+        self.scan = scan_message()
+        self.playing, self.last_scan = True, -math.inf
+
+    def _on_cmd(self, msg) -> None:
+        twist = msg.twist if isinstance(msg, TwistStamped) else msg
+        self.commands.append((time.monotonic(), twist.linear.x, twist.angular.z))
+
+    def _on_status(self, msg: String) -> None:
+        self.status.append(json.loads(msg.data))
+
+    def pump(self) -> None:
+        """Publish odometry + scan at 20 Hz while playing; spin either way."""
+        if self.playing and time.monotonic() - self.last_scan >= 0.05:
+            self.odom_pub.publish(odom_message())
+            self.scan_pub.publish(self.scan)
+            self.last_scan = time.monotonic()
+        rclpy.spin_once(self.node, timeout_sec=0.01)
+
+    def connected(self, timeout: float = 20.0) -> None:
+        """Wait for discovery both ways (start-up loads torch; discovery can take seconds)."""
+        pubs = (self.scan_pub, self.odom_pub, self.goal_pub, self.cancel_pub)
+        assert wait_for(lambda: all(p.get_subscription_count() for p in pubs)
+                        and self.node.count_publishers("/cmd_vel") and self.status, timeout, self.pump)
+
+    def state(self) -> str | None:
+        return self.status[-1]["state"] if self.status else None
+
+    def until(self, predicate, timeout: float = 10.0) -> bool:
+        return wait_for(predicate, timeout, self.pump)
+
+    def send_goal(self, x: float, y: float, frame: str = "odom") -> None:
+        msg = PoseStamped()
+        msg.header.frame_id = frame
+        msg.pose.position.x, msg.pose.position.y = x, y
+        msg.pose.orientation.w = 1.0
+        self.goal_pub.publish(msg)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.shutdown()
+
+
+@pytest.fixture
+def rig(ros_env):
+    rig = Rig()
+    yield rig
+    rig.close()
+
+
+def start_navigator(launch, model: Path, *params: str, params_file: Path | None = None) -> subprocess.Popen:
+    args = [*executable("navigator"), "--ros-args"]
+    if params_file is not None:
+        args += ["--params-file", str(params_file)]
+    args += ["-p", f"model_path:={model}", "-p", f"stale_timeout:={STALE_TIMEOUT}"]
+    for param in params:
+        args += ["-p", param]
+    return launch(args)
+
+
+def output_of(proc: subprocess.Popen) -> str:
+    proc.send_signal(2)
+    return proc.communicate(timeout=10)[0]
+
+
+def test_scans_in_commands_out_then_stale_input_stops_and_recovers(launch, rig, model):
+    proc = start_navigator(launch, model, "goal_x:=3.0", "goal_y:=0.0")
+    rig.connected()
+    assert rig.until(lambda: len(rig.commands) >= 20 and rig.state() == "navigating"), rig.status
+    assert all(within_limits(v, w) for _, v, w in rig.commands)
+    assert rig.status[-1]["distance"] == pytest.approx(3.0, abs=0.01)
+
+    rig.playing = False  # the lidar and odometry go silent
+    stopped_at = rig.last_scan
+    assert rig.until(lambda: rig.state() == "stale-input", timeout=5.0), rig.status
+    zeros = [t for t, v, w in rig.commands if t > stopped_at and v == 0.0 and w == 0.0]
+    assert zeros and zeros[0] - stopped_at < STALE_TIMEOUT + 0.3  # watchdog tick + DDS + a loaded machine
+    assert all(v == 0.0 and w == 0.0 for t, v, w in rig.commands if t > zeros[0])
+
+    rig.playing = True
+    assert rig.until(lambda: rig.state() == "navigating", timeout=5.0), rig.status
+    proc.send_signal(2)  # keep playing while it shuts down: the last word must still be a stop
+    assert rig.until(lambda: proc.poll() is not None)
+    rig.playing = False
+    assert rig.until(lambda: rig.commands[-1][1:] == (0.0, 0.0), timeout=2.0)
+    out = proc.communicate(timeout=10)[0]
+    assert out.count("stale-input: no") == 1, out  # logged once per state change, not per tick
+
+
+@pytest.mark.parametrize("bad", [
+    dict(ranges=np.full(360, np.nan, dtype=np.float32)),
+    dict(ranges=np.zeros(0, dtype=np.float32)),
+    dict(angle_increment=0.0),
+    dict(range_min=5.0, range_max=1.0),
+], ids=["all-nan", "empty", "zero-increment", "inverted-limits"])
+def test_bad_scan_yields_zero_velocity_not_a_crash(launch, rig, model, bad):
+    proc = start_navigator(launch, model, "goal_x:=3.0", "goal_y:=0.0")
+    rig.connected()
+    assert rig.until(lambda: rig.state() == "navigating"), rig.status
+    good = rig.scan
+    rig.scan = scan_message()
+    for field, value in bad.items():
+        setattr(rig.scan, field, value)
+    switched = time.monotonic()
+    assert rig.until(lambda: rig.state() == "error"), rig.status
+    assert rig.until(lambda: sum(t > switched + 0.2 for t, _, _ in rig.commands) >= 3)
+    assert all(v == 0.0 and w == 0.0 for t, v, w in rig.commands if t > switched + 0.2)
+    assert proc.poll() is None
+    rig.scan = good
+    assert rig.until(lambda: rig.state() == "navigating"), rig.status
+
+
+def test_goals_from_topic_frames_refused_and_cancel(launch, ros_env, model):
+    rig = Rig(stamped=True)
+    try:
+        proc = start_navigator(launch, model, "cmd_vel_stamped:=true",
+                               params_file=REPO / "config" / "navigator.yaml")
+        rig.connected()
+        assert rig.state() == "idle" and not rig.commands  # no goal: the robot is left alone
+
+        rig.send_goal(2.0, 1.0, frame="map")
+        heard = len(rig.status)
+        assert rig.until(lambda: len(rig.status) >= heard + 2)  # two status heartbeats later ...
+        assert rig.state() == "idle" and not rig.commands  # ... the refused goal moved nothing
+
+        rig.send_goal(2.0, 1.0)
+        assert rig.until(lambda: rig.state() == "navigating" and len(rig.commands) >= 5), rig.status
+        assert rig.status[-1]["distance"] == pytest.approx(math.hypot(2.0, 1.0), abs=0.01)
+        assert all(within_limits(v, w) for _, v, w in rig.commands)
+
+        rig.cancel_pub.publish(Empty())
+        assert rig.until(lambda: rig.state() == "idle"), rig.status
+        assert rig.until(lambda: rig.commands[-1][1:] == (0.0, 0.0))
+        count = len(rig.commands)
+        rig.until(lambda: False, timeout=0.5)
+        assert len(rig.commands) == count  # one stop, then silence while idle
+
+        rig.send_goal(-1.0, 0.0)
+        assert rig.until(lambda: rig.state() == "navigating"), rig.status
+        rig.send_goal(0.0, 0.0, frame="")  # an empty frame cancels too
+        assert rig.until(lambda: rig.state() == "idle"), rig.status
+        out = output_of(proc)
+    finally:
+        rig.close()
+    assert "goal refused: frame 'map' is not the odometry frame 'odom'" in out
+    assert out.count("goal cancelled") == 2
+
+
+def test_goal_reached_stops_and_reports(launch, rig, model):
+    start_navigator(launch, model, "goal_x:=0.1", "goal_y:=0.0")  # the rig's robot sits at the origin
+    rig.connected()
+    assert rig.until(lambda: rig.state() == "reached"), rig.status
+    assert rig.commands and rig.commands[-1][1:] == (0.0, 0.0)
+
+
+# --- fuzz: the scan handler in-process ------------------------------------------------------------------
+
+EXAMPLES, SCANS_PER_EXAMPLE = 1_000, 10  # 10,000 scans; each example is one lidar with its own geometry
+SPECIAL = np.array([np.nan, np.inf, -np.inf, 0.0, -1.0, 3e38, 1e-30], dtype=np.float32)
+float32s = st.floats(width=32, allow_nan=True, allow_infinity=True)
+
+
+def mostly(sane: st.SearchStrategy, odd: st.SearchStrategy) -> st.SearchStrategy:
+    """Sane values three times in four, so the policy path gets as much fuzzing as the refusals."""
+    return st.sampled_from([sane, sane, sane, odd]).flatmap(lambda strategy: strategy)  # one_of dedupes
+
+
+@st.composite
+def lidar_runs(draw) -> list[LaserScan]:
+    """Scans from one random lidar: realistic or absurd geometry (NaN/inf/zero/negative increments and limits,
+    0 to 100,000 beams), ranges mixing distances with every bad encoding. Beam counts up to 16 take their
+    ranges straight from hypothesis; larger ones from a drawn seed and mix of bad values (keeps it fast)."""
+    geometry = dict(
+        angle_min=draw(mostly(st.floats(-3.25, 3.25, width=32), float32s)),
+        angle_increment=draw(mostly(st.floats(-0.125, 0.125, width=32), float32s)),
+        range_min=draw(mostly(st.floats(0.0, 0.5, width=32), float32s)),
+        range_max=draw(mostly(st.floats(1.0, 32.0, width=32), float32s)),
+    )
+    small, usual, huge = st.integers(0, 16), st.integers(17, 2000), st.sampled_from([36_000, 100_000])
+    beams = draw(st.sampled_from([small, small, usual, usual, usual, usual, huge]).flatmap(lambda s: s))
+    if beams <= 16:
+        rows = [draw(st.lists(float32s, min_size=beams, max_size=beams)) for _ in range(SCANS_PER_EXAMPLE)]
+    else:
+        rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+        bad_fraction = draw(st.floats(0.0, 1.0))
+        rows = []
+        for _ in range(SCANS_PER_EXAMPLE):
+            ranges = rng.uniform(0.0, 12.0, beams).astype(np.float32)
+            odd = rng.random(beams) < bad_fraction
+            ranges[odd] = rng.choice(SPECIAL, int(odd.sum()))
+            rows.append(ranges)
+    scans = []
+    for row in rows:
+        msg = LaserScan(**geometry)
+        msg.ranges = array("f", np.asarray(row, dtype=np.float32).tobytes())  # array: skips per-item checks
+        scans.append(msg)
+    return scans
+
+
+coordinates = mostly(st.floats(-20.0, 20.0), st.sampled_from([math.nan, math.inf, -math.inf]))
+odometry = st.builds(odom_message, coordinates, coordinates, st.floats(-4.0, 4.0))
+
+
+class Recorder:
+    """Stands in for the cmd_vel publisher."""
+
+    def __init__(self) -> None:
+        self.sent: list[Twist] = []
+
+    def publish(self, msg: Twist) -> None:
+        self.sent.append(msg)
+
+
+def test_fuzz_scan_handler_every_command_finite_and_within_limits(ros_env, model):
+    rclpy.init()
+    node = NavigatorNode(parameter_overrides=[
+        Parameter("model_path", value=str(model)), Parameter("goal_x", value=50.0),
+        Parameter("goal_y", value=0.0)])  # never reached: poses stay within 20 m of the origin
+    node.cmd_pub = recorder = Recorder()
+    states: dict[str, int] = {}
+
+    @settings(max_examples=EXAMPLES, deadline=None, database=None,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    @given(scans=lidar_runs(), poses=st.lists(odometry, min_size=SCANS_PER_EXAMPLE, max_size=SCANS_PER_EXAMPLE))
+    def one_lidar(scans: list[LaserScan], poses: list[Odometry]) -> None:
+        for scan, odom in zip(scans, poses, strict=True):
+            recorder.sent.clear()
+            node.on_odom(odom)
+            node.on_scan(scan)
+            assert len(recorder.sent) == 1  # a goal is active: every scan gets an answer
+            cmd = recorder.sent[0]
+            assert within_limits(cmd.linear.x, cmd.angular.z), (cmd, node.supervisor.status())
+            state = node.supervisor.status()["state"]
+            states[state] = states.get(state, 0) + 1
+
+    try:
+        one_lidar()
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+    assert sum(states.values()) >= EXAMPLES * SCANS_PER_EXAMPLE
+    policy_ran = states.get("navigating", 0) + states.get("blocked", 0)
+    assert min(policy_ran, states.get("error", 0)) >= 1000, states  # the policy path and the refusals
