@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from iltd3_nav.agents.bc import collect_demonstrations, train_bc
+from iltd3_nav.agents.bc import actor_driver, collect_demonstrations, train_bc
 from iltd3_nav.agents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from iltd3_nav.agents.config import ALGORITHMS, AgentConfig, network_configs
 from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer
@@ -53,6 +53,8 @@ class RunConfig:
     """Vector steps of expert demonstrations (x num_envs transitions), split evenly over the worlds."""
     execute_noise: float = 0.2
     """DART noise on the expert's executed actions while recording (labels stay clean)."""
+    dagger_rounds: int = 2
+    """Rounds in which the clone drives and the expert labels (0: plain behaviour cloning)."""
     checkpoint_every: int = 100
     max_minutes: float = 0.0
     """Stop (with a checkpoint) after this much wall-clock; 0 = no limit."""
@@ -133,26 +135,35 @@ def env_metadata(run: RunConfig) -> dict:
 
 
 def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> Actor:
-    """Record expert demonstrations on every training world and clone them; writes bc.csv."""
-    states, actions, outcomes = [], [], []
-    for k, world in enumerate(run.worlds):
-        env = make_env(world, run, seed=run.seed * 1000 + k)
-        demos = collect_demonstrations(make_expert(), env, max(1, run.demo_steps // len(run.worlds)),
-                                       execute_noise=run.execute_noise, seed=run.seed * 1000 + k,
+    """Clone the expert on every training world: round 0 the expert drives (with DART noise), then
+    ``dagger_rounds`` rounds in which the clone drives and the expert labels; each round refits on all data.
+    Writes bc.csv (epoch losses per round) and demonstrations.json (pairs, expert/clone outcomes per round)."""
+    states, actions, rounds, losses = [], [], [], []
+    actor: Actor | None = None
+    for round_ in range(1 + run.dagger_rounds):
+        outcomes: list[str] = []
+        for k, world in enumerate(run.worlds):
+            seed = run.seed * 1000 + 100 * round_ + k
+            demos = collect_demonstrations(
+                make_expert(), make_env(world, run, seed=seed), max(1, run.demo_steps // len(run.worlds)),
+                driver=None if actor is None else actor_driver(actor),
+                execute_noise=run.execute_noise if actor is None else 0.0, seed=seed, progress=progress)
+            s, a = demos.pairs()
+            states.append(s)
+            actions.append(a)
+            outcomes += demos.outcomes
+        actor, round_losses = train_bc(np.concatenate(states), np.concatenate(actions), agent, seed=run.seed,
                                        progress=progress)
-        s, a = demos.pairs()
-        states.append(s)
-        actions.append(a)
-        outcomes += demos.outcomes
-    actor, losses = train_bc(np.concatenate(states), np.concatenate(actions), agent, seed=run.seed,
-                             progress=progress)
+        losses += [(round_, epoch, loss) for epoch, loss in enumerate(round_losses)]
+        rounds.append({"round": round_, "driver": "expert" if round_ == 0 else "clone",
+                       "pairs": int(sum(len(x) for x in states)),
+                       "outcomes": {o: outcomes.count(o) for o in sorted(set(outcomes))}})
     with (out / "bc.csv").open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["epoch", "mse"])
-        writer.writerows(enumerate(losses))
-    summary = {o: outcomes.count(o) for o in sorted(set(outcomes))}
+        writer.writerow(["round", "epoch", "mse"])
+        writer.writerows(losses)
     (out / "demonstrations.json").write_text(json.dumps(
-        {"pairs": int(sum(len(s) for s in states)), "expert_episodes": summary}, indent=2))
+        {"pairs": rounds[-1]["pairs"], "rounds": rounds}, indent=2))
     return actor
 
 
@@ -334,6 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="il / il-td3: vector steps of expert demonstrations (x --num-envs pairs)")
     parser.add_argument("--execute-noise", type=float, default=run.execute_noise,
                         help="il / il-td3: DART noise on the expert's executed actions while recording")
+    parser.add_argument("--dagger-rounds", type=int, default=run.dagger_rounds,
+                        help="il / il-td3: DAgger rounds after the expert's (clone drives, expert labels; 0: plain BC)")
     parser.add_argument("--checkpoint-every", type=int, default=run.checkpoint_every, help="episodes")
     parser.add_argument("--max-minutes", type=float, default=run.max_minutes,
                         help="stop with a checkpoint after this wall-clock (0: no limit)")
@@ -378,6 +391,7 @@ def main(argv: list[str]) -> int:
             run = RunConfig(algorithm=args.algo, episodes=args.episodes, seed=args.seed, num_envs=args.num_envs,
                             beams=args.beams, randomize=args.randomize, switch_every=args.switch_every,
                             demo_steps=args.demo_steps, execute_noise=args.execute_noise,
+                            dagger_rounds=args.dagger_rounds,
                             checkpoint_every=args.checkpoint_every, max_minutes=args.max_minutes)
             out.mkdir(parents=True, exist_ok=True)
             (out / "config.json").write_text(json.dumps({"run": run.to_dict(), "agent": agent.to_dict()},

@@ -14,7 +14,7 @@ from iltd3_nav.training import main as train_main
 pytest.importorskip("iltd3_nav.sim.expert")
 
 TOY = ["--num-envs", "2", "--beams", "72", "--no-randomize", "--demo-steps", "30", "--bc-epochs", "2",
-       "--learning-starts", "40", "--batch-size", "16", "--hidden", "16", "16", "--lstm-hidden", "8",
+       "--dagger-rounds", "1", "--learning-starts", "40", "--batch-size", "16", "--hidden", "16", "16", "--lstm-hidden", "8",
        "--history", "3", "--switch-every", "2", "--no-progress", "--no-tensorboard", "--seed", "1"]
 
 
@@ -31,8 +31,10 @@ def test_il_td3_trains_switches_worlds_resumes_and_exports(tmp_path):
     assert [r["world"] for r in first[:2]] == ["train-1", "train-1"] and first[2]["world"] == "train-2"
     assert all(r["outcome"] in ("reached", "collision", "timeout") for r in first)
     assert all(np.isfinite(float(r["reward"])) and 0.0 <= float(r["il_fraction"]) <= 1.0 for r in first)
-    assert json.loads((run / "demonstrations.json").read_text())["pairs"] == 3 * 10 * 2
-    assert len((run / "bc.csv").read_text().splitlines()) == 3
+    demos = json.loads((run / "demonstrations.json").read_text())
+    assert demos["pairs"] == 2 * 3 * 10 * 2  # (expert + 1 DAgger round) x 3 worlds x 10 steps x 2 envs
+    assert [r["driver"] for r in demos["rounds"]] == ["expert", "clone"]
+    assert len((run / "bc.csv").read_text().splitlines()) == 1 + 2 * 2
     assert train_main(["--algo", "il-td3", "--episodes", "3", "--out", str(run), *TOY]) == 2, "no silent overwrite"
 
     assert train_main(["--resume", "--episodes", "5", "--out", str(run), "--no-progress", "--no-tensorboard"]) == 0

@@ -4,11 +4,14 @@ This is the paper's L(theta) = mean ||pi_theta(s) - a_expert||^2 minimised by gr
 Demonstrations come from the simulator's privileged expert driving the vectorised env. While recording, the
 executed action may be perturbed by Gaussian noise (``execute_noise``) while the expert's clean action is the
 label (DART, Laskey et al. 2017): the clone then also sees states slightly off the expert's path and learns to
-recover from them, which plain cloning of perfect runs never shows it.
+recover from them, which plain cloning of perfect runs never shows it. With a ``driver`` (DAgger, Ross et al.
+2011) the clone itself drives and the expert only labels the states the clone visits, which fixes the
+compounding errors of cloning far better; the expert is privileged and can label any state, unlike a human.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,9 +42,23 @@ class Demonstrations:
         return self.obs.reshape(-1, self.obs.shape[-1]), self.action.reshape(-1, self.action.shape[-1])
 
 
-def collect_demonstrations(controller, env, steps: int, *, execute_noise: float = 0.0, seed: int = 0,
-                           progress: bool = True) -> Demonstrations:
-    """Drive ``env`` (an autoresetting VecNavEnv) with ``controller`` (the evaluation Controller protocol)."""
+def actor_driver(actor: Actor) -> Callable[[np.ndarray], np.ndarray]:
+    """A feed-forward actor as a DAgger driver: normalised observations (E, D) -> actions (E, 2)."""
+
+    def drive(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            x = torch.as_tensor(obs, dtype=torch.float32)[:, None]
+            return actor(x, torch.ones(len(x), 1, dtype=torch.bool)).numpy()
+
+    return drive
+
+
+def collect_demonstrations(controller, env, steps: int, *, driver: Callable[[np.ndarray], np.ndarray] | None = None,
+                           execute_noise: float = 0.0, seed: int = 0, progress: bool = True) -> Demonstrations:
+    """Label ``env`` (an autoresetting VecNavEnv) with ``controller`` (the evaluation Controller protocol).
+
+    The env is stepped with the controller's action, or with ``driver``'s when given, plus ``execute_noise``.
+    """
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     controller.reset(env)
@@ -51,7 +68,8 @@ def collect_demonstrations(controller, env, steps: int, *, execute_noise: float 
     outcomes: list[str] = []
     for _ in tqdm(range(steps), desc="expert demonstrations", unit="step", disable=not progress):
         action = np.asarray(controller.act(obs, env), dtype=np.float32)
-        executed = np.clip(action + rng.normal(0.0, execute_noise, action.shape), -1, 1).astype(np.float32)
+        executed = action if driver is None else np.asarray(driver(obs), dtype=np.float32)
+        executed = np.clip(executed + rng.normal(0.0, execute_noise, action.shape), -1, 1).astype(np.float32)
         next_obs, reward, terminated, truncated, info = env.step(executed)
         done = terminated | truncated
         final = next_obs.copy()
