@@ -14,8 +14,9 @@ from iltd3_nav.training import main as train_main
 pytest.importorskip("iltd3_nav.sim.expert")
 
 TOY = ["--num-envs", "2", "--beams", "72", "--no-randomize", "--demo-steps", "30", "--bc-epochs", "2",
-       "--dagger-rounds", "1", "--learning-starts", "40", "--batch-size", "16", "--hidden", "16", "16", "--lstm-hidden", "8",
-       "--history", "3", "--switch-every", "2", "--no-progress", "--no-tensorboard", "--seed", "1"]
+       "--dagger-rounds", "1", "--learning-starts", "40", "--batch-size", "16", "--hidden", "16", "16",
+       "--lstm-hidden", "8", "--history", "3", "--switch-every", "2", "--no-progress", "--no-tensorboard",
+       "--seed", "1"]
 
 
 def rows(run):
