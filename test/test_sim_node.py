@@ -248,6 +248,7 @@ def test_episodes_report_outcomes_and_reset_to_given_runs(launch, probe, open_wo
     (["start=[1.0, 2.0, 0.0]"], "set both"),
     (["run=99"], "no run 99"),
     (["on_done=loop"], "on_done"),
+    (["dropout_value=2.0"], "dropout_value"),
 ])
 def test_bad_parameters_refuse_to_start_with_one_line(launch, params, message):
     proc = start_sim(launch, *params)

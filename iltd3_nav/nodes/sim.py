@@ -199,6 +199,9 @@ class SimNode(Node):
     def _typed(self, p: Param):
         """The parameter's value in the default's type (integers pass for floats: ``speed_up:=4``)."""
         value = self.get_parameter(p.name).value
+        if p.name == "dropout_value" and isinstance(value, float):  # ROS reads -p dropout_value:=nan as a float
+            value = next((code for code, number in DROPOUT_CODES.items()
+                          if number == value or (math.isnan(number) and math.isnan(value))), str(value))
         if p.default is None:  # start / goal: a list of numbers or unset
             if value is None or (isinstance(value, list | tuple) and all(
                     isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
