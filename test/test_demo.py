@@ -1,0 +1,65 @@
+"""``iltd3 demo``: flags and refusals, and one short end-to-end run (sim + navigator processes, PNG, results)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from conftest import REPO
+
+from iltd3_nav.demo import main, parse_args
+
+
+def test_help_explains_the_flags(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    for flag in ("--goals", "--first-run", "--speed-up", "--model", "--out", "--beams", "--domain-id"):
+        assert flag in out
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--model", "/nonexistent/model.pt"], "does not exist"),
+    (["--goals", "0"], "--goals"),
+    (["--speed-up", "-1"], "--speed-up"),
+    (["--first-run", "50"], "--first-run"),
+])
+def test_user_mistakes_get_one_clear_message(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        parse_args(argv)
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_runs_wrap_around_the_fifty_fixed_runs(tmp_path):
+    model = tmp_path / "m.pt"
+    model.write_bytes(b"")
+    options = parse_args(["--model", str(model), "--first-run", "48", "--goals", "4"])
+    assert options.runs == [48, 49, 0, 1]
+
+
+@pytest.mark.ros
+def test_demo_drives_goals_and_writes_its_figure_and_results(ros_env, tmp_path):
+    """One goal with an untrained policy (it will not reach it; the demo must still run it to its end)."""
+    from iltd3_nav.export import export_random_policy
+
+    model = export_random_policy(tmp_path / "random.pt")
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [sys.executable, "-m", "iltd3_nav.cli", "demo", "--goals", "1", "--first-run", "1", "--speed-up", "10",
+         "--beams", "360", "--model", str(model), "--out", str(out), "--domain-id", ros_env["ROS_DOMAIN_ID"]],
+        env={**ros_env, "PYTHONPATH": os.pathsep.join([str(REPO), ros_env.get("PYTHONPATH", "")])},
+        capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    results = json.loads((out / "results.json").read_text())
+    (goal,) = results["goals"]
+    assert goal["run"] == 1 and goal["outcome"] in ("reached", "collision", "timeout")
+    assert goal["time_s"] > 0 and goal["path_length_m"] >= 0 and goal["min_clearance_m"] <= 10
+    assert f"   1  {goal['outcome']}" in proc.stdout and "goals; figure" in proc.stdout
+    assert (out / "trajectories.png").stat().st_size > 10_000
+    assert "episode" in (out / "sim.log").read_text() and "model" in (out / "navigator.log").read_text()
