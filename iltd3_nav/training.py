@@ -227,7 +227,8 @@ class Trainer:
     # ------------------------------------------------------------------ phases
     def train(self) -> Path:
         start = time.monotonic() - self.counters["wall_s"]
-        self._deadline = start + self.run.max_minutes * 60 if self.run.max_minutes > 0 else float("inf")
+        # The cap is per invocation, so a capped run continues when resumed.
+        self._deadline = time.monotonic() + self.run.max_minutes * 60 if self.run.max_minutes > 0 else float("inf")
         if self.agent.algorithm in ("il", "il-td3") and not self.counters["il_done"]:
             self.il_actor = train_il(self.run, self.agent, self.out, self.progress)
             self.counters["il_done"] = True

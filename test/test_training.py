@@ -68,3 +68,28 @@ def test_user_mistakes_get_messages_not_tracebacks(tmp_path, capsys):
     assert "no such checkpoint" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--algo", "ppo", "--out", "x"])
+
+
+@pytest.mark.slow
+def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_path):
+    from iltd3_nav.reproduce import main as reproduce_main
+
+    out = tmp_path / "results"
+    argv = ["--algos", "il", "td3", "--seeds", "0", "1", "--episodes", "2", "--demo-steps", "15",
+            "--dagger-rounds", "0", "--num-envs", "2", "--eval-episodes", "2", "--beams", "72",
+            "--baselines", "dwa", "--runs", str(tmp_path / "runs"), "--out", str(out), "--no-progress"]
+    assert reproduce_main(argv) == 0
+    table = json.loads((out / "table2.json").read_text())
+    assert [r["method"] for r in table["rows"]] == ["il", "td3", "dwa"]
+    td3 = table["rows"][1]
+    assert [s["seed"] for s in td3["per_seed"]] == [0, 1] and td3["summary"]["success_rate"]["n"] == 2
+    assert all(s["episodes"] == 2 for s in td3["per_seed"])
+    assert table["settings"]["seeds"] == [0, 1] and table["settings"]["wall_clock_s"] > 0
+    md = (out / "table2.md").read_text()
+    assert "| TD3 | 2 |" in md and "DWA" in md and "iltd3 reproduce --algos il td3" in md
+    for name in ("reward_curves.png", "trajectories_il.png", "trajectories_td3.png", "trajectories_dwa.png"):
+        assert (out / name).stat().st_size > 1000
+    # A second call reuses the finished runs instead of training again.
+    before = (tmp_path / "runs" / "td3-s0" / "episodes.csv").read_text()
+    assert reproduce_main(argv) == 0
+    assert (tmp_path / "runs" / "td3-s0" / "episodes.csv").read_text() == before

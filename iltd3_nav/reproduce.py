@@ -1,0 +1,200 @@
+"""``iltd3 reproduce``: the paper's Table 2 and Figure 1 from one command.
+
+Trains every algorithm for every seed (run folders under ``--runs``; a folder that already holds a finished run
+is reused, an unfinished one is resumed), exports each run, evaluates it on the test world's fixed runs, evaluates
+the expert and DWA baselines on the same runs, and writes to ``--out``:
+``table2.md`` / ``table2.json`` (mean and spread over seeds, which the paper does not give, plus every
+per-seed figure), ``reward_curves.png`` (training reward per episode, like the paper's Figure 1) and
+``trajectories_<method>.png`` (the first seed's test runs). Flags scale episodes and seeds down to fit a budget;
+the JSON records the exact settings and the wall-clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import shlex
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from iltd3_nav.agents.checkpoint import CHECKPOINT_NAME
+from iltd3_nav.agents.config import ALGORITHMS, AgentConfig
+from iltd3_nav.export import export_checkpoint, git_revision
+from iltd3_nav.training import RunConfig, Trainer
+
+LABELS = {"il": "IL", "ddpg": "DDPG", "td3": "TD3", "td3-lstm": "TD3-LSTM", "il-td3": "IL-TD3",
+          "dwa": "DWA (classical)", "expert": "Expert (privileged)"}
+METRICS = ("success_rate", "avg_time_s", "avg_reward", "collisions", "timeouts")
+
+
+def train_run(algorithm: str, seed: int, run_dir: Path, run: RunConfig, progress: bool) -> Path:
+    """Train (or finish, or reuse) one run and export it next to its checkpoint as model.pt."""
+    if (run_dir / CHECKPOINT_NAME).is_file():
+        trainer = Trainer.resume(run_dir, episodes=run.episodes, progress=progress, tensorboard=False)
+    else:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        config = RunConfig.from_dict({**run.to_dict(), "algorithm": algorithm, "seed": seed})
+        trainer = Trainer(config, AgentConfig(algorithm=algorithm), run_dir, progress=progress, tensorboard=False)
+    finished = trainer.counters["il_done"] if algorithm == "il" else trainer.counters["episodes"] >= run.episodes
+    if not finished:
+        trainer.train()
+    return export_checkpoint(run_dir, run_dir / "model.pt")
+
+
+def summarize(results: list[dict]) -> dict:
+    """Mean, sample std (0 for one seed), min and max of each metric over seeds; None where undefined."""
+    out = {}
+    for metric in METRICS:
+        values = [r[metric] for r in results if r[metric] is not None]
+        if not values:
+            out[metric] = None
+            continue
+        array = np.asarray(values, dtype=float)
+        out[metric] = {"mean": float(array.mean()), "std": float(array.std(ddof=1)) if len(array) > 1 else 0.0,
+                       "min": float(array.min()), "max": float(array.max()), "n": len(array)}
+    return out
+
+
+def _cell(stat: dict | None, scale: float = 1.0, digits: int = 1) -> str:
+    if stat is None:
+        return "-"
+    if stat["n"] == 1:
+        return f"{stat['mean'] * scale:.{digits}f}"
+    return f"{stat['mean'] * scale:.{digits}f} ± {stat['std'] * scale:.{digits}f}"
+
+
+def markdown_table(rows: list[dict], settings: dict) -> str:
+    lines = [
+        "| Method | Seeds | Success (%) | Avg time (s, successful) | Avg reward | Collisions | Timeouts |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        s = row["summary"]
+        lines.append(f"| {LABELS[row['method']]} | {len(row['per_seed'])} | {_cell(s['success_rate'], 100)} | "
+                     f"{_cell(s['avg_time_s'])} | {_cell(s['avg_reward'], digits=0)} | "
+                     f"{_cell(s['collisions'])} | {_cell(s['timeouts'])} |")
+    lines += ["", f"Mean ± sample std over seeds; {settings['eval_episodes']} test runs each "
+                  f"({settings['beams']} beams). Command: `{settings['command']}`; wall-clock "
+                  f"{settings['wall_clock_s'] / 60:.1f} min on {settings['machine']}; git {settings['git_revision']}."]
+    return "\n".join(lines) + "\n"
+
+
+def reward_curves(runs_root: Path, algorithms: list[str], seeds: list[int], path: Path, window: int = 20) -> None:
+    """Training reward per episode, moving average over ``window`` episodes, mean over seeds with min-max band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for algorithm in algorithms:
+        curves = []
+        for seed in seeds:
+            log = runs_root / f"{algorithm}-s{seed}" / "episodes.csv"
+            if not log.is_file():
+                continue
+            with log.open() as f:
+                rewards = np.array([float(r["reward"]) for r in csv.DictReader(f)])
+            if len(rewards) >= window:
+                curves.append(np.convolve(rewards, np.ones(window) / window, mode="valid"))
+        if not curves:
+            continue
+        n = min(map(len, curves))
+        stack = np.stack([c[:n] for c in curves])
+        x = np.arange(window, window + n)
+        ax.plot(x, stack.mean(0), label=f"{LABELS[algorithm]} ({len(curves)} seeds)")
+        ax.fill_between(x, stack.min(0), stack.max(0), alpha=0.2)
+    ax.set_xlabel("training episode")
+    ax.set_ylabel(f"episode reward ({window}-episode moving average)")
+    ax.set_title("Training reward (paper's Figure 1); IL has no RL episodes")
+    ax.grid(alpha=0.3)
+    if ax.lines:
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def evaluate_controller(controller, args) -> tuple[dict, list]:
+    from iltd3_nav.evaluation import evaluate
+
+    result = evaluate(controller, "test", args.eval_episodes, args.beams, seed=0, progress=args.progress)
+    return result.summary(), result.trajectories
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="iltd3 reproduce", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="Train and evaluate every method (Table 2 of the paper) with several seeds; writes "
+                    "table2.md, table2.json, reward_curves.png and trajectory plots. Scale it down with "
+                    "--episodes / --seeds / --eval-episodes to fit a budget.")
+    parser.add_argument("--algos", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS))
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--episodes", type=int, default=1000, help="actor-critic training episodes per run")
+    parser.add_argument("--demo-steps", type=int, default=RunConfig.demo_steps, help="IL demonstration steps")
+    parser.add_argument("--dagger-rounds", type=int, default=RunConfig.dagger_rounds, help="IL DAgger rounds")
+    parser.add_argument("--num-envs", type=int, default=RunConfig.num_envs)
+    parser.add_argument("--max-minutes", type=float, default=0.0,
+                        help="wall-clock cap per training run (0: none); a capped run is resumed next time")
+    parser.add_argument("--eval-episodes", type=int, default=50, help="test runs per evaluation")
+    parser.add_argument("--beams", type=int, default=1800, help="evaluation lidar beams")
+    parser.add_argument("--baselines", nargs="*", choices=("expert", "dwa"), default=["dwa", "expert"])
+    parser.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="run folders")
+    parser.add_argument("--out", type=Path, default=Path("results"), help="where the tables and figures go")
+    parser.add_argument("--no-progress", dest="progress", action="store_false")
+    return parser
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    torch.set_num_threads(1)
+    from iltd3_nav.evaluation import EvaluationError, PolicyController, make_controller
+    from iltd3_nav.sim.render import save_png
+    from iltd3_nav.sim.world import load_world
+
+    started = time.monotonic()
+    run = RunConfig(episodes=args.episodes, num_envs=args.num_envs, demo_steps=args.demo_steps,
+                    dagger_rounds=args.dagger_rounds, max_minutes=args.max_minutes)
+    args.out.mkdir(parents=True, exist_ok=True)
+    world = load_world("test")
+    rows = []
+    try:
+        for algorithm in args.algos:
+            per_seed = []
+            for seed in args.seeds:
+                t0 = time.monotonic()
+                model = train_run(algorithm, seed, args.runs / f"{algorithm}-s{seed}", run, args.progress)
+                train_s = time.monotonic() - t0
+                summary, trajectories = evaluate_controller(PolicyController(model), args)
+                per_seed.append({"seed": seed, "train_eval_wall_s": round(time.monotonic() - t0, 1),
+                                 "train_wall_s": round(train_s, 1), "model": str(model), **summary})
+                print(f"{LABELS[algorithm]} seed {seed}: {json.dumps(summary)}", file=sys.stderr)
+                if seed == args.seeds[0]:
+                    save_png(world, trajectories, args.out / f"trajectories_{algorithm}.png")
+            rows.append({"method": algorithm, "per_seed": per_seed, "summary": summarize(per_seed)})
+        for baseline in args.baselines:
+            summary, trajectories = evaluate_controller(make_controller(baseline), args)
+            rows.append({"method": baseline, "per_seed": [summary], "summary": summarize([summary])})
+            save_png(world, trajectories, args.out / f"trajectories_{baseline}.png")
+    except (EvaluationError, ValueError, FileNotFoundError) as error:
+        print(f"iltd3 reproduce: {error}", file=sys.stderr)
+        return 1
+    reward_curves(args.runs, [a for a in args.algos if a != "il"], args.seeds, args.out / "reward_curves.png")
+    settings = {"command": "iltd3 reproduce " + shlex.join(argv), "seeds": args.seeds, "episodes": args.episodes,
+                "demo_steps": args.demo_steps, "dagger_rounds": args.dagger_rounds, "num_envs": args.num_envs,
+                "max_minutes_per_run": args.max_minutes, "eval_episodes": args.eval_episodes, "beams": args.beams,
+                "wall_clock_s": round(time.monotonic() - started, 1), "git_revision": git_revision(),
+                "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, 1 torch thread",
+                "finished_at": datetime.now(UTC).isoformat(timespec="seconds")}
+    (args.out / "table2.json").write_text(json.dumps({"settings": settings, "rows": rows}, indent=2))
+    (args.out / "table2.md").write_text(markdown_table(rows, settings))
+    print((args.out / "table2.md").read_text())
+    return 0
