@@ -359,3 +359,6 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
     return 0
 
+
+if __name__ == "__main__":
+    sys.exit(main())

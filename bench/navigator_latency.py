@@ -1,0 +1,263 @@
+"""Scan-publish -> cmd_vel-receive latency of the running navigator over real DDS, beside a do-nothing relay.
+
+    python bench/navigator_latency.py [--beams 360 1800] [--rates 10 40] [--scans 1000] [--model PATH]
+
+Run it through the ROS environment (``source .venv/bin/activate && export AMENT_PREFIX_PATH=$VIRTUAL_ENV &&
+source install/setup.bash``). It starts the navigator (the installed executable, as ``ros2 run`` would) and,
+as the baseline, an echo relay process (this file with ``--echo``: LaserScan in, zero Twist out, no work) on a
+private ROS_DOMAIN_ID over loopback. For each beam count and rate it publishes odometry + a LaserScan (360 deg,
+a wall at 3 m: the robot navigates, never stops) every 1/rate s and waits for the command that answers it.
+
+Per configuration it prints p50 / p99 / max latency over ``--scans`` scans (after 50 warm-up scans), how many
+scans got no answer inside their period (``missed``), how many commands never came (``dropped`` = scans -
+commands received, after a final drain), and the target process's CPU time per scan (from /proc, utime +
+stime). The echo relay runs once per beam count at the highest rate: what DDS and rclpy cost without the
+navigator; the navigator/echo ratio is printed. Target (issue 5): p99 < 2 ms, nothing dropped at 40 Hz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+WARMUP = 50
+DRAIN_S = 1.0
+CONNECT_TIMEOUT_S = 60.0
+
+
+@dataclass
+class Result:
+    target: str
+    beams: int
+    rate_hz: float
+    scans: int
+    missed: int
+    dropped: int
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+    cpu_ms_per_scan: float
+
+
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of a process (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def echo_main() -> int:
+    """The baseline: answers every scan on /bench/echo/scan with a zero Twist on /bench/echo/cmd_vel."""
+    import rclpy
+    from geometry_msgs.msg import Twist
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import LaserScan
+
+    rclpy.init()
+    node = rclpy.create_node("navigator_latency_echo")
+    pub = node.create_publisher(Twist, "/bench/echo/cmd_vel", 10)
+    node.create_subscription(LaserScan, "/bench/echo/scan", lambda _msg: pub.publish(Twist()),
+                             qos_profile_sensor_data)
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def navigator_command() -> list[str]:
+    """The installed navigator (as ``ros2 run`` resolves it), else the module from this source tree."""
+    try:
+        from ament_index_python.packages import get_package_prefix
+
+        path = Path(get_package_prefix("iltd3_nav")) / "lib" / "iltd3_nav" / "navigator"
+        if path.exists():
+            return [str(path)]
+    except Exception:  # not in the ament index: fall back to the source tree
+        pass
+    return [sys.executable, "-m", "iltd3_nav.nodes.navigator"]
+
+
+class Bench:
+    """The publishing/receiving side, in this process."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from geometry_msgs.msg import Twist
+        from nav_msgs.msg import Odometry
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import LaserScan
+
+        self.LaserScan, self.Odometry = LaserScan, Odometry
+        rclpy.init()
+        self.node = rclpy.create_node("navigator_latency_bench")
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.received: list[float] = []
+        self.count = 0
+        self.pubs, self.subs = {}, []
+        for target, prefix in (("navigator", ""), ("echo", "/bench/echo")):
+            self.pubs[target] = (self.node.create_publisher(LaserScan, f"{prefix}/scan", qos_profile_sensor_data),
+                                 self.node.create_publisher(Odometry, f"{prefix}/odom", 10))
+            self.subs.append(self.node.create_subscription(Twist, f"{prefix}/cmd_vel", self._on_cmd, 10))
+
+    def _on_cmd(self, _msg) -> None:
+        self.received.append(time.perf_counter())
+        self.count += 1
+
+    def spin_until(self, deadline: float, stop=lambda: False) -> None:
+        while not stop() and (left := deadline - time.perf_counter()) > 0:
+            self.executor.spin_once(timeout_sec=left)
+
+    def connect(self, target: str, proc: subprocess.Popen, log: Path) -> None:
+        scan_pub, _ = self.pubs[target]
+        topic = "/cmd_vel" if target == "navigator" else "/bench/echo/cmd_vel"
+        self.spin_until(time.perf_counter() + CONNECT_TIMEOUT_S, lambda: proc.poll() is not None or (
+            scan_pub.get_subscription_count() > 0 and self.node.count_publishers(topic) > 0))
+        if proc.poll() is not None or not scan_pub.get_subscription_count():
+            raise SystemExit(f"navigator_latency: {target} did not connect within {CONNECT_TIMEOUT_S:g} s "
+                             f"(exit code {proc.poll()}); navigator log:\n{log.read_text()}")
+
+    def messages(self, beams: int):
+        scan = self.LaserScan()
+        scan.header.frame_id = "laser"
+        scan.angle_min, scan.angle_increment = -math.pi, 2 * math.pi / beams
+        scan.range_min, scan.range_max = 0.1, 10.0
+        scan.ranges = np.full(beams, 3.0, dtype=np.float32)
+        odom = self.Odometry()
+        odom.header.frame_id, odom.pose.pose.orientation.w = "odom", 1.0
+        return scan, odom
+
+    def run(self, target: str, pid: int, beams: int, rate: float, scans: int) -> Result:
+        from tqdm import tqdm
+
+        scan_pub, odom_pub = self.pubs[target]
+        scan, odom = self.messages(beams)
+        period = 1.0 / rate
+        latencies: list[float] = []
+        missed = 0
+        t_next = time.perf_counter()
+        cpu_start = count_start = None
+        for i in tqdm(range(WARMUP + scans), desc=f"{target} {beams} beams {rate:g} Hz", unit="scan",
+                      leave=False, mininterval=1.0):
+            if i == WARMUP:
+                cpu_start, count_start = cpu_seconds(pid), self.count
+            self.spin_until(t_next)
+            self.received.clear()
+            stamp = self.node.get_clock().now().to_msg()
+            odom.header.stamp = scan.header.stamp = stamp
+            odom_pub.publish(odom)
+            t_pub = time.perf_counter()
+            scan_pub.publish(scan)
+            t_next += period
+            self.spin_until(t_next, lambda: bool(self.received))
+            if i >= WARMUP:
+                if self.received:
+                    latencies.append(self.received[0] - t_pub)
+                else:
+                    missed += 1
+        cpu = cpu_seconds(pid) - cpu_start
+        self.spin_until(time.perf_counter() + DRAIN_S)
+        ms = np.array(latencies) * 1e3 if latencies else np.array([math.nan])
+        return Result(target, beams, rate, scans, missed, max(0, scans - (self.count - count_start)),
+                      float(np.percentile(ms, 50)), float(np.percentile(ms, 99)), float(ms.max()),
+                      cpu / scans * 1e3)
+
+    def close(self) -> None:
+        import rclpy
+
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--beams", type=int, nargs="+", default=[360, 1800], help="beam counts (default 360 1800)")
+    parser.add_argument("--rates", type=float, nargs="+", default=[10.0, 40.0], help="scan rates, Hz (default 10 40)")
+    parser.add_argument("--scans", type=int, default=1000, help="measured scans per configuration (default 1000)")
+    parser.add_argument("--model", type=Path, help="exported model (default: an untrained export of the real "
+                        "architecture, same cost as a trained one)")
+    parser.add_argument("--json", type=Path, help="also write the results here")
+    parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)  # the baseline relay process
+    args = parser.parse_args(argv)
+    if args.scans < 1 or min(args.beams) < 1 or min(args.rates) <= 0:
+        parser.error("--scans, --beams and --rates must be positive")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    if args.echo:
+        return echo_main()
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+           "ROS_DOMAIN_ID": os.environ.get("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))}
+    os.environ.update(env)
+    with tempfile.TemporaryDirectory() as tmp:
+        model = args.model
+        if model is None:
+            from iltd3_nav.export import export_random_policy
+
+            model = export_random_policy(Path(tmp) / "random.pt")
+        nav_cmd = [*navigator_command(), "--ros-args", "-p", f"model_path:={model}",
+                   "-p", "goal_x:=100.0", "-p", "goal_y:=0.0"]
+        log = Path(tmp) / "navigator.log"
+        with log.open("w") as log_file:
+            procs = {
+                "navigator": subprocess.Popen(nav_cmd, env=env, stdout=log_file, stderr=subprocess.STDOUT),
+                "echo": subprocess.Popen([sys.executable, __file__, "--echo"], env=env, stdout=subprocess.DEVNULL),
+            }
+        bench = Bench()
+        results: list[Result] = []
+        try:
+            for target, proc in procs.items():
+                bench.connect(target, proc, log)
+            for beams in args.beams:
+                for rate in sorted(args.rates):
+                    results.append(bench.run("navigator", procs["navigator"].pid, beams, rate, args.scans))
+                results.append(bench.run("echo", procs["echo"].pid, beams, max(args.rates), args.scans))
+        finally:
+            bench.close()
+            for proc in procs.values():
+                proc.send_signal(2)
+            for proc in procs.values():
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+    print_table(results)
+    if args.json:
+        args.json.write_text(json.dumps([asdict(r) for r in results], indent=2) + "\n")
+    return 0
+
+
+def print_table(results: list[Result]) -> None:
+    header = f"{'target':<10}{'beams':>6}{'Hz':>5}{'scans':>7}{'missed':>7}{'dropped':>8}" \
+             f"{'p50 ms':>8}{'p99 ms':>8}{'max ms':>8}{'cpu ms/scan':>12}"
+    print(header)
+    for r in results:
+        print(f"{r.target:<10}{r.beams:>6}{r.rate_hz:>5g}{r.scans:>7}{r.missed:>7}{r.dropped:>8}"
+              f"{r.p50_ms:>8.3f}{r.p99_ms:>8.3f}{r.max_ms:>8.3f}{r.cpu_ms_per_scan:>12.3f}")
+    echo = {r.beams: r for r in results if r.target == "echo"}
+    for r in results:
+        if r.target == "navigator" and r.beams in echo and r.rate_hz == echo[r.beams].rate_hz:
+            base = echo[r.beams]
+            print(f"navigator/echo at {r.beams} beams {r.rate_hz:g} Hz: p50 x{r.p50_ms / base.p50_ms:.2f}, "
+                  f"p99 x{r.p99_ms / base.p99_ms:.2f}, cpu x{r.cpu_ms_per_scan / max(base.cpu_ms_per_scan, 1e-9):.2f}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
