@@ -188,6 +188,7 @@ class SimNode(Node):
                                  self.on_stamped_cmd if stamped else self.on_cmd, 10)
         self.create_subscription(String, "/sim/reset", self.on_reset, 10)
         self.scan_msg = self._scan_template()
+        self.obstacle_msg = self._obstacle_template()
         self.start_episode(*first)
         # Wall-clock (steady) timer: this node is the clock, it must never wait on /clock itself.
         period = self.env.dt / get("speed_up")
@@ -345,18 +346,24 @@ class SimNode(Node):
         msg.twist.twist.linear.x, msg.twist.twist.angular.z = (float(v) for v in self.env.twist[0])
         self.odom_pub.publish(msg)
 
-    def publish_obstacles(self, now: Time) -> None:
+    def _obstacle_template(self) -> MarkerArray:
+        """One cylinder per moving obstacle, built once: each step only moves them (Marker() is slow to build)."""
         markers = MarkerArray()
-        for k, ((x, y), radius) in enumerate(zip(self.env.obstacle_positions[0], self.env.obstacle_radii,
-                                                 strict=True)):
+        for k, radius in enumerate(self.env.obstacle_radii):
             m = Marker(type=Marker.CYLINDER, action=Marker.ADD, ns="moving", id=k)
-            m.header.stamp, m.header.frame_id = now, self.frames[0]
-            m.pose.position.x, m.pose.position.y, m.pose.orientation.w = float(x), float(y), 1.0
+            m.header.frame_id = self.frames[0]
+            m.pose.orientation.w = 1.0
             m.scale.x = m.scale.y = 2.0 * float(radius)
             m.scale.z = 0.3
             m.color.r, m.color.g, m.color.b, m.color.a = 0.55, 0.2, 0.75, 1.0
             markers.markers.append(m)
-        self.obstacles_pub.publish(markers)
+        return markers
+
+    def publish_obstacles(self, now: Time) -> None:
+        for m, (x, y) in zip(self.obstacle_msg.markers, self.env.obstacle_positions[0].tolist(), strict=True):
+            m.header.stamp = now
+            m.pose.position.x, m.pose.position.y = x, y
+        self.obstacles_pub.publish(self.obstacle_msg)
 
     @staticmethod
     def publish_json(publisher, data: dict) -> None:
