@@ -22,7 +22,7 @@ from iltd3_nav.models import Actor, Critic, NetworkConfig, StreamingPolicy
 from iltd3_nav.perception import ObservationSpec
 from iltd3_nav.sim.robot import ActionLimits
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 METADATA_FILE = "metadata.json"
 YAW_CONVENTION = "REP 103: x forward, y left, yaw counter-clockwise from +x (rad); goal angle in the robot frame"
 CONTROL_PERIOD = 0.1
@@ -71,7 +71,7 @@ def export_policy(
     if network.obs_dim != observation.size:
         raise ValueError(f"networks take {network.obs_dim} inputs but the observation has {observation.size}")
     module = StreamingPolicy([a.eval() for a in actors], None if critic is None else critic.eval(),
-                             network.history, network.lstm_hidden)
+                             network.history)
     with warnings.catch_warnings():  # torch 2.13 flags TorchScript as deprecated; it is still the format
         warnings.simplefilter("ignore", DeprecationWarning)
         scripted = torch.jit.script(module)

@@ -6,8 +6,9 @@ networks (H = 1 or ``lstm_hidden = 0``) read only ``seq[:, -1]``.
 
 Why the LSTM runs cell by cell from a zero state over exactly the window: the robot must decide in well under
 100 us, so the exported policy cannot re-run an H-step LSTM per decision. It instead keeps H staggered LSTM
-states, one restarted at every control step; advancing all H of them is one batched cell call per decision,
-and the one restarted H-1 steps ago has seen exactly the window training used. Training with a zero state per
+states, one restarted at every control step; advancing all H of them is one batched cell call per decision
+(the actor's and the critic's cells fused into one), and the one restarted H-1 steps ago has seen exactly the
+window training used. Training with a zero state per
 window (masked at episode starts) is therefore bit-for-bit what the runtime computes (``StreamingPolicy``).
 """
 
@@ -107,55 +108,81 @@ class Critic(nn.Module):
         return self.head(torch.cat([features, action], dim=-1)).squeeze(-1)
 
 
+def fuse_cells(cells: list[nn.LSTMCell]) -> nn.LSTMCell:
+    """One LSTM cell computing several same-input cells at once: their hidden states side by side.
+
+    Gate rows are interleaved per gate (PyTorch orders them i, f, g, o) and the recurrent weights are block
+    diagonal, so each part of the fused state is exactly its own cell's; one cell call instead of several.
+    """
+    inputs, widths = cells[0].input_size, [c.hidden_size for c in cells]
+    fused = nn.LSTMCell(inputs, sum(widths))
+    total = sum(widths)
+    with torch.no_grad():
+        for tensor in (fused.weight_ih, fused.weight_hh, fused.bias_ih, fused.bias_hh):
+            tensor.zero_()
+        offset = 0
+        for cell, width in zip(cells, widths, strict=True):
+            for gate in range(4):
+                src = slice(gate * width, (gate + 1) * width)
+                dst = slice(gate * total + offset, gate * total + offset + width)
+                fused.weight_ih[dst] = cell.weight_ih[src]
+                fused.weight_hh[dst, offset:offset + width] = cell.weight_hh[src]
+                fused.bias_ih[dst] = cell.bias_ih[src]
+                fused.bias_hh[dst] = cell.bias_hh[src]
+            offset += width
+    return fused
+
+
 class StreamingPolicy(nn.Module):
     """The exported decision step: proposer actors, optionally a critic that executes the higher-Q proposal.
 
-    ``forward(obs, state, out_slot)`` advances every recurrent network's H staggered LSTM states by ``obs``
-    and decides from slot ``out_slot`` (the one that has now seen the whole window). ``state`` has shape
-    (networks, 2, H, width): h and c per network (actors in order, then the critic); feed-forward networks
-    carry an unused entry. The caller zeroes the restarting slot and picks ``out_slot``
-    (``iltd3_nav.runtime``). Returns the action, the advanced state and the proposals' Q values (empty
-    without a critic).
+    ``forward(obs, state, step)`` applies ``obs`` as control step ``step`` (0 at the episode start) to the
+    H staggered LSTM states ``state`` (2, H, width): it restarts slot ``step % H`` from zero, advances all
+    slots by one fused cell call (every recurrent network's cell side by side, ``fuse_cells``) and decides
+    from slot ``max(0, step - H + 1) % H``, the one that has seen exactly the window training used. Returns
+    the action, the advanced state and the proposals' Q values (empty without a critic). The caller
+    (``iltd3_nav.runtime``) keeps the states of the last closed step and decides when steps advance.
     """
 
-    def __init__(self, actors: list[Actor], critic: Critic | None, history: int, width: int) -> None:
+    def __init__(self, actors: list[Actor], critic: Critic | None, history: int) -> None:
         super().__init__()
-        self.actors = nn.ModuleList(actors)
-        self.critic = critic
+        networks = [*actors, *([critic] if critic is not None else [])]
+        cells = [n.encoder.cell for n in networks if n.encoder is not None]
+        self.cell = fuse_cells(cells) if cells else None
+        offsets, widths, offset = [], [], 0
+        for network in networks:
+            width = 0 if network.encoder is None else network.encoder.cell.hidden_size
+            offsets.append(offset)
+            widths.append(width)
+            offset += width
+        self.offsets, self.widths = offsets, widths
+        self.heads = nn.ModuleList([actor.head for actor in actors])
+        self.critic_head = None if critic is None else critic.head
         self.history = history
-        self.width = max(width, 1)
+        self.width = max(offset, 1)
 
     @torch.jit.export
     def initial_state(self) -> Tensor:
-        networks = len(self.actors) + (0 if self.critic is None else 1)
-        return torch.zeros(networks, 2, self.history, self.width)
+        return torch.zeros(2, self.history, self.width)
 
-    def forward(self, obs: Tensor, state: Tensor, out_slot: int) -> tuple[Tensor, Tensor, Tensor]:
-        slots = obs.unsqueeze(0).expand(self.history, obs.shape[0])
-        advanced: list[Tensor] = []
+    def forward(self, obs: Tensor, state: Tensor, step: int) -> tuple[Tensor, Tensor, Tensor]:
+        summary = obs.new_zeros(0)
+        cell = self.cell
+        if cell is not None:
+            keep = (torch.arange(self.history) != step % self.history).to(obs.dtype).unsqueeze(1)
+            h, c = cell(obs.unsqueeze(0).expand(self.history, obs.shape[0]), (state[0] * keep, state[1] * keep))
+            state = torch.stack([h, c])
+            summary = h[max(0, step - self.history + 1) % self.history]
         proposals: list[Tensor] = []
-        index = 0
-        for actor in self.actors:
-            features = obs
-            if actor.encoder is not None:
-                h, c = actor.encoder.cell(slots, (state[index, 0], state[index, 1]))
-                advanced.append(torch.stack([h, c]))
-                features = torch.cat([h[out_slot], obs])
-            else:
-                advanced.append(state[index])
-            proposals.append(torch.tanh(actor.head(features)))
-            index += 1
-        critic = self.critic
-        if critic is None:
-            return proposals[0], torch.stack(advanced), torch.empty(0)
-        features = obs
-        if critic.encoder is not None:
-            h, c = critic.encoder.cell(slots, (state[index, 0], state[index, 1]))
-            advanced.append(torch.stack([h, c]))
-            features = torch.cat([h[out_slot], obs])
-        else:
-            advanced.append(state[index])
+        for i, head in enumerate(self.heads):
+            features = torch.cat([summary[self.offsets[i]:self.offsets[i] + self.widths[i]], obs])
+            proposals.append(torch.tanh(head(features)))
+        critic_head = self.critic_head
+        if critic_head is None:
+            return proposals[0], state, obs.new_zeros(0)
+        k = len(self.heads)
+        features = torch.cat([summary[self.offsets[k]:self.offsets[k] + self.widths[k]], obs])
         actions = torch.stack(proposals)
         scored = torch.cat([features.unsqueeze(0).expand(actions.shape[0], features.shape[0]), actions], 1)
-        q = critic.head(scored).squeeze(-1)
-        return actions[int(torch.argmax(q))], torch.stack(advanced), q
+        q = critic_head(scored).squeeze(-1)
+        return actions[int(torch.argmax(q))], state, q

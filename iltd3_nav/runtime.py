@@ -29,7 +29,7 @@ from iltd3_nav.perception import (
 )
 from iltd3_nav.sim.robot import ActionLimits
 
-FORMAT_VERSIONS = (1,)
+FORMAT_VERSIONS = (2,)
 """Exported-model format versions this runtime can run."""
 METADATA_FILE = "metadata.json"
 BOUNDARY_TOLERANCE = 0.1
@@ -98,31 +98,18 @@ class NavigationPolicy:
 
     def reset(self) -> None:
         """Forget the history (new goal, new episode)."""
-        self._base = self._module.initial_state()  # states before the open step, restart slot zeroed
+        self._base = self._module.initial_state()  # LSTM states before the open step
         self._committed: torch.Tensor | None = None  # states after the open step with its opening scan
         self._step = -1  # index of the open step; -1: nothing seen yet
         self._opened_at = 0.0
         self._last_obs: torch.Tensor | None = None
         self.last_q = np.empty(0)
 
-    def _advance_base(self, obs: torch.Tensor, step: int) -> None:
-        """Commit ``obs`` as step ``step`` on top of ``self._base`` (used for held scans)."""
-        _, self._base, _ = self._module(obs, self._restart(self._base, step), self._out_slot(step))
-
-    def _restart(self, state: torch.Tensor, step: int) -> torch.Tensor:
-        state = state.clone()
-        state[:, :, step % self.history] = 0.0
-        return state
-
-    def _out_slot(self, step: int) -> int:
-        return max(0, step - self.history + 1) % self.history
-
-    def _open_steps(self, stamp: float) -> int:
-        """How many period boundaries ``stamp`` crosses (0: still inside the open step)."""
+    def _crossed(self, stamp: float) -> int:
+        """How many period boundaries ``stamp`` crosses (0: still inside the open step); restarts if needed."""
         if self._step < 0 or stamp < self._opened_at - self.period:
             self.reset()
             self._step, self._opened_at = 0, stamp
-            self._base = self._restart(self._base, 0)
             return 1
         return max(0, math.floor((stamp - self._opened_at) / self.period + BOUNDARY_TOLERANCE))
 
@@ -130,19 +117,17 @@ class NavigationPolicy:
         """Normalised action in [-1, 1]^2 for a normalised observation (spec.size,) taken at ``stamp`` (s)."""
         x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
         with torch.inference_mode():
-            crossed = self._open_steps(stamp)
+            crossed = self._crossed(stamp)
             if crossed and self._committed is not None:
                 # Close the open step with its opening scan, hold the last scan over skipped boundaries
                 # (only the last H matter: every slot restarts within H steps), then open the new step.
-                self._base = self._committed
-                held = self._last_obs if self._last_obs is not None else x
-                first = max(self._step + 1, self._step + crossed - self.history)
-                for step in range(first, self._step + crossed):
-                    self._advance_base(held, step)
+                base, held = self._committed, self._last_obs
+                for step in range(max(self._step + 1, self._step + crossed - self.history), self._step + crossed):
+                    _, base, _ = self._module(held, base, step)
+                self._base = base
                 self._step += crossed
                 self._opened_at = stamp if crossed > self.history else self._opened_at + crossed * self.period
-                self._base = self._restart(self._base, self._step)
-            action, state, q = self._module(x, self._base, self._out_slot(self._step))
+            action, state, q = self._module(x, self._base, self._step)
             if crossed:
                 self._committed = state
         self._last_obs = x

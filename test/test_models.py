@@ -47,3 +47,17 @@ def test_config_round_trip_and_rejects_history_without_lstm():
     assert NetworkConfig.from_dict(RECURRENT.to_dict()) == RECURRENT
     with pytest.raises(ValueError, match="history > 1"):
         NetworkConfig(history=4, lstm_hidden=0)
+
+
+def test_fused_cells_compute_each_cell_side_by_side():
+    from iltd3_nav.models import fuse_cells
+
+    torch.manual_seed(3)
+    cells = [torch.nn.LSTMCell(38, 16), torch.nn.LSTMCell(38, 8)]
+    fused = fuse_cells(cells)
+    x, h, c = torch.randn(4, 38), torch.randn(4, 24), torch.randn(4, 24)
+    fh, fc = fused(x, (h, c))
+    for cell, part in zip(cells, (slice(0, 16), slice(16, 24)), strict=True):
+        eh, ec = cell(x, (h[:, part], c[:, part]))
+        torch.testing.assert_close(fh[:, part], eh)
+        torch.testing.assert_close(fc[:, part], ec)
