@@ -73,7 +73,7 @@ def measure(node, executable: str, env: dict, beams: int, speed_up: float,
         return achieved, steps / wall, 1e3 * cpu / max(steps, 1)
     finally:
         node.destroy_subscription(sub)
-        proc.send_signal(2)
+        proc.send_signal(15)  # SIGTERM: SIGINT is ignored in children of background jobs
         proc.wait(timeout=10)
 
 

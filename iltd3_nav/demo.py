@@ -104,7 +104,7 @@ def executable(name: str) -> str:
 
 
 class Nodes:
-    """The simulator and navigator processes, logging into the output folder; stopped (SIGINT) on exit."""
+    """The simulator and navigator processes, logging into the output folder; stopped (SIGTERM) on exit."""
 
     def __init__(self, options: Options, env: dict[str, str]) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
@@ -131,7 +131,7 @@ class Nodes:
     def stop(self) -> None:
         for proc in self.procs.values():
             if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
+                proc.send_signal(signal.SIGTERM)  # SIGINT is ignored in children of background jobs
         deadline = time.monotonic() + 10.0
         for proc in self.procs.values():
             try:

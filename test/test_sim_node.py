@@ -237,7 +237,7 @@ def test_episodes_report_outcomes_and_reset_to_given_runs(launch, probe, open_wo
     report = episode({"run": 0}, 0.0)
     assert report["outcome"] == "timeout" and report["run"] == 0 and report["path_length_m"] == 0.0
     assert report["episode"] == 4 and alive(sim)  # episode 0 began at start-up, then four resets
-    sim.send_signal(2)
+    sim.send_signal(15)  # SIGTERM: the node ends cleanly (SIGINT is ignored under background jobs)
     log = sim.communicate(timeout=10)[0]
     assert "no run 7" in log and "/sim/reset ignored" in log
 
