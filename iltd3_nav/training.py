@@ -110,6 +110,7 @@ class Logger:
 
     def episode(self, row: dict) -> None:
         self._writer.writerow(row)
+        self._csv.flush()  # so `tail -f episodes.csv` follows a run
         if self._tb is not None:
             for key in ("reward", "success", "collision", "length", "il_fraction"):
                 self._tb.add_scalar(f"episode/{key}", float(row[key]), row["episode"])
