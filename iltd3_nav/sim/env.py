@@ -36,6 +36,8 @@ MAX_SUBSTEP_MOTION = 0.02
 
 OUTCOMES = ("", "reached", "collision", "timeout")
 DROPOUT_CODES = {"inf": np.inf, "zero": 0.0, "nan": np.nan}
+YIELD_GAP = 0.1
+"""Moving discs stop this far (m) from the robot's disc rather than run into it."""
 RANDOM_WALK_TURN = 0.8
 """Heading diffusion (rad / sqrt(s)) of random-walking obstacles."""
 
@@ -302,7 +304,7 @@ class VecNavEnv:
         for _ in range(50):
             if sampled:
                 run = self.world.sample_episode(self._rng)
-            self._place_obstacles(i, run.t0)
+            self._place_obstacles(i, run.t0, np.asarray(run.start[:2]))
             gap = np.hypot(*(self.obstacle_positions[i] - run.start[:2]).T) - self.obstacle_radii
             if not sampled or gap.size == 0 or gap.min() > self.radius[i] + 0.5:
                 break
@@ -310,7 +312,8 @@ class VecNavEnv:
         self.odom_pose[i] = run.start
         self.goal[i] = run.goal
 
-    def _place_obstacles(self, i: int, t0: float) -> None:
+    def _place_obstacles(self, i: int, t0: float, start: np.ndarray) -> None:
+        """Loop followers at their phase advanced by t0; random walkers at free points >= 1 m from the start."""
         for k, obstacle in enumerate(self.world.moving):
             self._direction[i, k] = 1.0
             self._heading[i, k] = self._rng.uniform(-math.pi, math.pi)
@@ -321,7 +324,8 @@ class VecNavEnv:
                 for _ in range(100):
                     p = self._rng.uniform((x0, y0), (x1, y1))
                     others = np.hypot(*(self.obstacle_positions[i, :k] - p).T) - self.obstacle_radii[:k]
-                    if self.world.static_clearance(p) > obstacle.radius and np.all(others > obstacle.radius):
+                    if (self.world.static_clearance(p) > obstacle.radius and np.all(others > obstacle.radius)
+                            and np.hypot(*(p - start)) > obstacle.radius + 1.0):
                         break
                 self.obstacle_positions[i, k] = p
         if len(self.world.moving):
@@ -419,7 +423,12 @@ class VecNavEnv:
         return gap - self.radius
 
     def _move_obstacles(self, h: float) -> None:
-        """One substep of the moving discs; a disc whose next position is blocked waits and turns around."""
+        """One substep of the moving discs; a disc whose next position is blocked waits and turns around.
+
+        Blocked means: inside a static obstacle, overlapping another disc, leaving a random walk's area, or
+        closer than ``YIELD_GAP`` to the robot. Discs give way to the robot like pedestrians do, so a
+        collision always means the robot drove into something.
+        """
         if not self.obstacle_radii.size:
             return
         walker = self._is_walker[None, :]
@@ -434,6 +443,8 @@ class VecNavEnv:
         area = self._areas[None]
         blocked |= walker & ((proposal[..., 0] < area[..., 0] + r) | (proposal[..., 1] < area[..., 1] + r)
                              | (proposal[..., 0] > area[..., 2] - r) | (proposal[..., 1] > area[..., 3] - r))
+        to_robot = np.linalg.norm(proposal - self.pose[:, None, :2], axis=-1)
+        blocked |= to_robot < r + self.radius[:, None] + YIELD_GAP
         both = r[:, None] + r[None, :]
         for others in (self.obstacle_positions, proposal):
             gap = np.linalg.norm(proposal[:, :, None, :] - others[:, None, :, :], axis=-1) - both

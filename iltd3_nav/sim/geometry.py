@@ -21,14 +21,20 @@ _EPS = 1e-12
 
 
 def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
-    """Distance from points (..., 2) to every segment (S, 4) as (..., S)."""
-    p = np.asarray(points, dtype=np.float64)[..., None, :]
-    a, b = segments[:, :2], segments[:, 2:]
-    ab = b - a
-    length2 = np.maximum(np.einsum("sk,sk->s", ab, ab), _EPS)
-    t = np.clip(np.einsum("...sk,sk->...s", p - a, ab) / length2, 0.0, 1.0)
-    closest = a + t[..., None] * ab
-    return np.linalg.norm(p - closest, axis=-1)
+    """Distance from points (..., 2) to segments as (..., S).
+
+    ``segments`` is (S, 4) shared by all points, or (E, S, 4) per leading index of ``points`` (E, ..., 2).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    seg = np.asarray(segments, dtype=np.float64)
+    if seg.ndim == 3:
+        seg = seg.reshape(seg.shape[0], *([1] * (p.ndim - 2)), *seg.shape[1:])
+    p = p[..., None, :]
+    a, ab = seg[..., :2], seg[..., 2:] - seg[..., :2]
+    length2 = np.maximum(np.sum(ab * ab, axis=-1), _EPS)
+    t = np.clip(np.sum((p - a) * ab, axis=-1) / length2, 0.0, 1.0)
+    d = p - a - t[..., None] * ab
+    return np.sqrt(np.sum(d * d, axis=-1))
 
 
 def point_circle_distance(points: np.ndarray, circles: np.ndarray) -> np.ndarray:

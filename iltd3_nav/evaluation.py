@@ -1,0 +1,211 @@
+"""Evaluation harness: every method (policy, expert, DWA) drives the same fixed test runs in the same simulator.
+
+A ``Controller`` sees a ``VecNavEnv`` batch: ``reset(env)`` before the episodes start, then
+``act(obs, env) -> (num_envs, 2)`` normalised actions each control step. Learned policies use only ``obs`` (or,
+through ``PolicyController``, the raw scans and odometry exactly as on a robot); the expert reads the env's
+ground truth; DWA reads the raw scans and odometry.
+
+``iltd3 evaluate --model models/iltd3.pt`` (or ``--baseline expert|dwa``) runs the test world's 50 fixed runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
+from iltd3_nav.sim.world import World, WorldError, load_world
+
+
+class EvaluationError(ValueError):
+    """A user mistake in what to evaluate (bad model file, unknown baseline); the message says which."""
+
+
+@runtime_checkable
+class Controller(Protocol):
+    def reset(self, env: VecNavEnv) -> None: ...
+
+    def act(self, obs: np.ndarray, env: VecNavEnv) -> np.ndarray: ...
+
+
+@dataclass
+class Trajectory:
+    """One evaluated episode: true poses (T, 3), moving obstacles (T, M, 2), and how it ended."""
+
+    run: int
+    poses: np.ndarray
+    obstacles: np.ndarray
+    goal: np.ndarray
+    outcome: str
+    time_s: float
+    reward: float
+    path_length: float
+    min_clearance: float
+
+
+@dataclass
+class EvalResult:
+    success_rate: float
+    avg_time_s: float | None
+    avg_reward: float
+    collisions: int
+    timeouts: int
+    episodes: int
+    trajectories: list[Trajectory] = field(default_factory=list, repr=False)
+
+    def summary(self) -> dict:
+        """The JSON object ``iltd3 evaluate --json`` prints."""
+        return {"success_rate": self.success_rate, "avg_time_s": self.avg_time_s, "avg_reward": self.avg_reward,
+                "collisions": self.collisions, "timeouts": self.timeouts, "episodes": self.episodes}
+
+
+class PolicyController:
+    """Drives one ``iltd3_nav.runtime.NavigationPolicy`` per env from raw scans and odometry, as a robot would."""
+
+    def __init__(self, path: str | Path) -> None:
+        from iltd3_nav.runtime import ModelError, NavigationPolicy  # lazy: torch is heavy and optional here
+
+        self.path = Path(path)
+        try:
+            self._load = NavigationPolicy.load
+            self._load(self.path)
+        except ModelError as exc:
+            raise EvaluationError(str(exc)) from None
+        self.name = self.path.name
+        self.policies: list = []
+
+    def reset(self, env: VecNavEnv) -> None:
+        self.policies = [self._load(self.path) for _ in range(env.num_envs)]
+
+    def act(self, obs: np.ndarray, env: VecNavEnv) -> np.ndarray:
+        actions = np.zeros((env.num_envs, 2))
+        for i, policy in enumerate(self.policies):
+            if env.outcome[i]:
+                continue
+            v, w = policy.act(env.scan(i), env.angle_min, float(env.angle_increments[i]), env.range_min,
+                              env.range_max, pose=tuple(env.odom_pose[i]), goal=tuple(env.goal[i]),
+                              stamp=float(env.elapsed[i]))
+            actions[i] = env.robot.limits.to_normalized(v, w)
+        return actions
+
+
+def make_controller(baseline: str | None = None, model: str | Path | None = None) -> Controller:
+    """The controller a CLI asked for: an exported model file, or the ``expert`` / ``dwa`` baseline."""
+    if model is not None:
+        return PolicyController(model)
+    if baseline == "expert":
+        from iltd3_nav.sim.expert import ExpertController
+
+        return ExpertController()
+    if baseline == "dwa":
+        from iltd3_nav.sim.dwa import DWAController
+
+        return DWAController()
+    raise EvaluationError(f"unknown baseline {baseline!r}: use expert or dwa, or --model PATH")
+
+
+def run_episodes(controller: Controller, world: World | str, runs: list[int], *, beams: int = 1800,
+                 seed: int = 0, batch: int = 50, progress: bool = False, **randomisation) -> list[Trajectory]:
+    """Drive ``runs`` (indices into the world's fixed runs; sampled episodes if it has none) in batches."""
+    world = load_world(world) if isinstance(world, str) else world
+    out: list[Trajectory] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(runs), unit="episode", desc=f"evaluate {world.name}", file=sys.stderr)
+    for start in range(0, len(runs), batch):
+        chunk = runs[start:start + batch]
+        env = VecNavEnv(world, len(chunk), beams, seed + start, randomization=Randomization(**randomisation),
+                        autoreset=False)
+        obs, _ = env.reset(options={"runs": chunk} if world.runs else None)
+        controller.reset(env)
+        poses, obstacles, clearance = [env.pose.copy()], [env.obstacle_positions.copy()], [env.clearance()]
+        while np.any(env.outcome == ""):
+            before = env.outcome == ""
+            obs, *_ = env.step(controller.act(obs, env))
+            poses.append(env.pose.copy())
+            obstacles.append(env.obstacle_positions.copy())
+            clearance.append(np.where(before, env.clearance(), np.inf))
+            if bar is not None:
+                bar.update(int(np.sum(before & (env.outcome != ""))))
+        poses_a, obstacles_a, clearance_a = np.stack(poses), np.stack(obstacles), np.stack(clearance)
+        for i, run in enumerate(chunk):
+            steps = int(env.steps[i]) + 1
+            out.append(Trajectory(run=run, poses=poses_a[:steps, i], obstacles=obstacles_a[:steps, i],
+                                  goal=env.goal[i].copy(), outcome=str(env.outcome[i]),
+                                  time_s=float(env.elapsed[i]), reward=float(env.episode_return[i]),
+                                  path_length=float(env.path_length[i]),
+                                  min_clearance=float(clearance_a[:steps, i].min())))
+    if bar is not None:
+        bar.close()
+    return out
+
+
+def evaluate(controller: Controller, world: World | str = "test", episodes: int = 50, beams: int = 1800,
+             seed: int = 0, *, progress: bool = False, **randomisation) -> EvalResult:
+    """Success rate, average time of successful runs, average reward, collisions and timeouts over
+    ``episodes`` runs (the world's fixed runs in order, repeating if more are asked for)."""
+    world = load_world(world) if isinstance(world, str) else world
+    runs = [i % len(world.runs) for i in range(episodes)] if world.runs else list(range(episodes))
+    trajectories = run_episodes(controller, world, runs, beams=beams, seed=seed, progress=progress,
+                                **randomisation)
+    outcomes = [t.outcome for t in trajectories]
+    times = [t.time_s for t in trajectories if t.outcome == "reached"]
+    return EvalResult(
+        success_rate=outcomes.count("reached") / max(len(outcomes), 1),
+        avg_time_s=float(np.mean(times)) if times else None,
+        avg_reward=float(np.mean([t.reward for t in trajectories])) if trajectories else 0.0,
+        collisions=outcomes.count("collision"),
+        timeouts=outcomes.count("timeout"),
+        episodes=len(outcomes),
+        trajectories=trajectories,
+    )
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="iltd3 evaluate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    who = parser.add_mutually_exclusive_group(required=True)
+    who.add_argument("--model", type=Path, help="exported policy file (iltd3 export), e.g. models/iltd3.pt")
+    who.add_argument("--baseline", choices=("expert", "dwa"), help="built-in controller instead of a model")
+    parser.add_argument("--world", default="test", help="world name or YAML path (default: test)")
+    parser.add_argument("--episodes", type=int, default=50, help="episodes; fixed runs in order (default: 50)")
+    parser.add_argument("--beams", type=int, default=1800, help="lidar beams over 360 deg (default: 1800)")
+    parser.add_argument("--seed", type=int, default=0, help="seed for noise, dropouts, random walks (default: 0)")
+    parser.add_argument("--noise", type=float, default=0.0, help="Gaussian range noise std in m (default: 0)")
+    parser.add_argument("--dropout", type=float, default=0.0, help="fraction of beams dropped (default: 0)")
+    parser.add_argument("--dropout-value", choices=sorted(DROPOUT_CODES), default="inf",
+                        help="how dropped beams read, like real drivers: inf, zero or nan (default: inf)")
+    parser.add_argument("--latency", type=int, default=0, help="sensor latency in control steps (default: 0)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    if args.episodes < 1 or args.beams < 8 or args.noise < 0 or not 0 <= args.dropout <= 1 or args.latency < 0:
+        parser.error("need --episodes >= 1, --beams >= 8, --noise >= 0, 0 <= --dropout <= 1, --latency >= 0")
+    try:
+        controller = make_controller(args.baseline, args.model)
+        result = evaluate(controller, args.world, args.episodes, args.beams, args.seed,
+                          progress=not (args.json or args.no_progress), noise_std=args.noise,
+                          dropout=args.dropout, dropout_values=(args.dropout_value,),
+                          latency_steps=args.latency)
+    except (EvaluationError, WorldError) as exc:
+        print(f"iltd3 evaluate: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result.summary()))
+        return 0
+    avg_time = "n/a" if result.avg_time_s is None else f"{result.avg_time_s:.1f} s"
+    print(f"{args.model or args.baseline} on {args.world} ({result.episodes} episodes, {args.beams} beams)")
+    print(f"  success rate     {100 * result.success_rate:.1f} %")
+    print(f"  avg time (succ.) {avg_time}")
+    print(f"  avg reward       {result.avg_reward:.1f}")
+    print(f"  collisions       {result.collisions}")
+    print(f"  timeouts         {result.timeouts}")
+    return 0

@@ -1,0 +1,199 @@
+"""The privileged expert: stands in for the paper's human demonstrations in simulation.
+
+It knows what no policy knows - the static map, the goal in world coordinates and every moving obstacle's
+position and velocity - and drives like a careful teleoperator: smooth commands, never faster than the robot's
+limits. Two layers:
+
+1. A geodesic cost-to-go field to the goal over a 0.1 m grid of the static map (wavefront relaxation; cells
+   nearer to walls than the robot radius are blocked, cells within ``comfort`` of them cost more, so paths keep
+   off walls and still fit the 0.8 m gap).
+2. A local planner that rolls a fan of constant (v, w) commands out as arcs for ``horizon`` s, drops those that
+   come within a margin of static obstacles or of moving discs extrapolated at their current velocity, and picks
+   the one ending lowest on the field (plus small penalties for turning and for changing the command).
+   When every command is unsafe it takes the one that stays safe longest.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from iltd3_nav.sim.geometry import point_segment_distance
+from iltd3_nav.sim.planning import arc_rollouts, command_fan, within_window
+from iltd3_nav.sim.robot import ActionLimits
+from iltd3_nav.sim.world import World
+
+BLOCKED = 1e6
+"""Field cost of a cell the robot cannot occupy (finite, so the sweeps' arithmetic stays exact)."""
+
+
+class CostField:
+    """Cost-to-go fields of several goals over one world's static map, computed as one batched relaxation."""
+
+    def __init__(self, world: World, radius: float, resolution: float = 0.1, comfort: float = 0.35,
+                 comfort_cost: float = 2.0) -> None:
+        x0, y0, x1, y1 = world.bounds
+        self.origin = np.array([x0, y0])
+        self.resolution = resolution
+        self.shape = (math.ceil((y1 - y0) / resolution) + 1, math.ceil((x1 - x0) / resolution) + 1)
+        rows, cols = np.indices(self.shape)
+        centres = self.origin + np.stack([cols, rows], axis=-1) * resolution
+        self.clearance = world.static_clearance(centres)
+        gap = self.clearance - radius
+        self.cell_cost = np.where(gap > 0.02, 1.0 + comfort_cost * np.clip(1.0 - gap / comfort, 0.0, 1.0), BLOCKED)
+
+    def cell(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest grid (row, col) of points (..., 2), clipped to the grid."""
+        ij = np.rint((np.asarray(points) - self.origin) / self.resolution).astype(np.int64)
+        return np.clip(ij[..., 1], 0, self.shape[0] - 1), np.clip(ij[..., 0], 0, self.shape[1] - 1)
+
+    def compute(self, goals: np.ndarray, max_iterations: int = 2000) -> np.ndarray:
+        """Fields (G, H, W) of metres-to-goal (comfort-weighted); ``BLOCKED`` or more where unreachable."""
+        goals = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
+        field = np.full((len(goals), *self.shape), np.inf)
+        r, c = self.cell(goals)
+        field[np.arange(len(goals)), r, c] = 0.0
+        cost = self.cell_cost
+        moves = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc]
+        for _ in range(max_iterations):
+            before = field.copy()
+            for dr, dc in moves:
+                step = self.resolution * math.hypot(dr, dc)
+                src = field[:, max(dr, 0):self.shape[0] + min(dr, 0), max(dc, 0):self.shape[1] + min(dc, 0)]
+                dst = (slice(None), slice(max(-dr, 0), self.shape[0] + min(-dr, 0)),
+                       slice(max(-dc, 0), self.shape[1] + min(-dc, 0)))
+                edge = 0.5 * (cost[dst[1:]] + cost[max(dr, 0):self.shape[0] + min(dr, 0),
+                                                    max(dc, 0):self.shape[1] + min(dc, 0)])
+                np.minimum(field[dst], src + step * edge, out=field[dst])
+            if np.array_equal(before, field):
+                break
+        return field
+
+    def lookup(self, fields: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Field value at points (E, ..., 2) for per-env fields (E, H, W)."""
+        r, c = self.cell(points)
+        env = np.arange(fields.shape[0]).reshape((-1,) + (1,) * (r.ndim - 1))
+        return fields[env, r, c]
+
+    def clearance_at(self, points: np.ndarray) -> np.ndarray:
+        """Static clearance at points (..., 2), bilinear between grid nodes."""
+        g = (np.asarray(points) - self.origin) / self.resolution
+        c0 = np.clip(np.floor(g[..., 0]).astype(np.int64), 0, self.shape[1] - 2)
+        r0 = np.clip(np.floor(g[..., 1]).astype(np.int64), 0, self.shape[0] - 2)
+        fx, fy = np.clip(g[..., 0] - c0, 0, 1), np.clip(g[..., 1] - r0, 0, 1)
+        q = self.clearance
+        top = q[r0, c0] * (1 - fx) + q[r0, c0 + 1] * fx
+        bottom = q[r0 + 1, c0] * (1 - fx) + q[r0 + 1, c0 + 1] * fx
+        return top * (1 - fy) + bottom * fy
+
+
+class Expert:
+    """Batched privileged planner: ``command(...)`` maps ground truth to (v, w) per env."""
+
+    def __init__(self, world: World, radius: float = 0.2, limits: ActionLimits | None = None, *,
+                 horizon: float = 3.0, rollout_steps: int = 20, static_margin: float = 0.06,
+                 moving_margin: float = 0.15, comfort: float = 0.6, lookahead: float = 0.5,
+                 dt: float = 0.1) -> None:
+        self.world = world
+        self.limits = limits or ActionLimits()
+        self.field = CostField(world, radius)
+        self.times = np.linspace(horizon / rollout_steps, horizon, rollout_steps)
+        self.commands = command_fan(self.limits.v_max, self.limits.w_max, 6, 11, self.limits.v_min)
+        self.static_margin, self.moving_margin = static_margin, moving_margin
+        self.comfort, self.lookahead = comfort, lookahead
+        # per-step command change a careful teleoperator makes: 0.2 m/s and 0.8 rad/s (at dt = 0.1 s)
+        self.max_change = np.array([0.4 * self.limits.v_max, 0.8 * self.limits.w_max]) * (dt / 0.1)
+        self.dt = dt
+        self._fields = np.zeros((0, *self.field.shape))
+        self._goals = np.zeros((0, 2))
+        self._previous = np.zeros((0, 2))
+
+    def reset(self, goals: np.ndarray) -> None:
+        """Plan fields for new goals (E, 2) and forget previous commands."""
+        self._goals = np.asarray(goals, dtype=np.float64).copy()
+        self._fields = self.field.compute(self._goals)
+        self._previous = np.zeros((len(self._goals), 2))
+
+    def _refresh(self, goals: np.ndarray) -> None:
+        """Recompute fields only for envs whose goal changed (autoreset in a VecNavEnv)."""
+        goals = np.asarray(goals, dtype=np.float64)
+        if goals.shape != self._goals.shape:
+            self.reset(goals)
+            return
+        changed = np.flatnonzero(np.any(np.abs(goals - self._goals) > 1e-9, axis=-1))
+        if changed.size:
+            self._fields[changed] = self.field.compute(goals[changed])
+            self._goals[changed] = goals[changed]
+            self._previous[changed] = 0.0
+
+    def command(self, pose: np.ndarray, goal: np.ndarray, radius: np.ndarray,
+                obstacle_positions: np.ndarray, obstacle_velocities: np.ndarray,
+                obstacle_radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(v, w) in SI for each env from true pose (E, 3), goal (E, 2), robot radius (E,), and moving discs."""
+        self._refresh(goal)
+        pose = np.asarray(pose, dtype=np.float64)
+        e = len(pose)
+        k = len(self.commands)
+        traj = arc_rollouts(pose, np.broadcast_to(self.commands[:, 0], (e, k)),
+                            np.broadcast_to(self.commands[:, 1], (e, k)), self.times)  # (E, K, T, 3)
+        xy = traj[..., :2]
+        radius = np.asarray(radius, dtype=np.float64).reshape(e, 1, 1)
+        static_gap = self.field.clearance_at(xy) - radius  # (E, K, T)
+        moving_gap = np.full_like(static_gap, np.inf)
+        in_tube = np.zeros(traj.shape[:2])
+        if obstacle_radii.size:
+            # time-matched: where each disc will be at each rollout time, extrapolated at its velocity
+            future = obstacle_positions[:, None, None] + obstacle_velocities[:, None, None] * self.times[
+                None, None, :, None, None]  # (E, 1, T, M, 2)
+            gap = np.linalg.norm(xy[..., None, :] - future, axis=-1) - obstacle_radii - radius[..., None]
+            moving_gap = gap.min(axis=-1)
+            # the stretch each disc sweeps over the horizon: waiting in it is risky (discs stop, turn back)
+            swept = np.concatenate([obstacle_positions, obstacle_positions + obstacle_velocities * self.times[-1]],
+                                   axis=-1)  # (E, M, 4)
+            tube = point_segment_distance(xy, swept) - obstacle_radii - radius[..., None]
+            in_tube = np.mean(np.any(tube < self.moving_margin, axis=-1), axis=-1)
+        unsafe = (static_gap < self.static_margin) | (moving_gap < self.moving_margin + 0.03 * self.times)
+        safe_steps = np.where(unsafe.any(-1), unsafe.argmax(-1), len(self.times))
+
+        end = traj[:, :, -1]
+        to_go = self.field.lookup(self._fields, end[..., :2])
+        ahead = end[..., :2] + self.lookahead * np.stack([np.cos(end[..., 2]), np.sin(end[..., 2])], axis=-1)
+        # half the cost-to-go a little ahead of where the arc ends: turning towards the way down counts
+        to_go = 0.5 * to_go + 0.5 * np.minimum(self.field.lookup(self._fields, ahead), to_go + 2 * self.lookahead)
+        reached = np.hypot(*(xy - goal[:, None, None, :]).transpose(3, 0, 1, 2)) < self.world.goal_tolerance
+        hits_goal = reached.any(-1)
+        reach_steps = np.where(hits_goal, reached.argmax(-1), len(self.times))
+        crowding = np.clip(self.comfort - moving_gap.min(axis=-1), 0.0, None)
+        change = np.abs(self.commands[None, :, 0] - self._previous[:, None, 0])
+        score = (np.where(hits_goal, -1.0, to_go) + 2.0 * crowding + 4.0 * in_tube
+                 + 0.1 * np.abs(self.commands[:, 1]) + 0.2 * change)
+        # a safe command (or one reaching the goal before trouble) wins; else the one keeping the widest gap
+        safe = (safe_steps == len(self.times)) | (reach_steps < safe_steps)
+        widest = np.minimum(static_gap - self.static_margin, moving_gap - self.moving_margin).min(axis=-1)
+        score = np.where(safe, score, 10 * BLOCKED - 1e3 * widest)
+        score = np.where(within_window(self.commands, self._previous, self.max_change), score, np.inf)
+        self._previous = self.commands[np.argmin(score, axis=1)]
+        return self._previous[:, 0].copy(), self._previous[:, 1].copy()
+
+
+class ExpertController:
+    """The expert as an evaluation Controller: reads the env's ground truth, returns normalised actions."""
+
+    name = "expert"
+
+    def __init__(self, **expert_kwargs) -> None:
+        self.expert_kwargs = expert_kwargs
+        self.expert: Expert | None = None
+
+    def reset(self, env) -> None:
+        limits = env.robot.limits
+        self.expert = Expert(env.world, float(np.max(env.radius)), limits, dt=env.dt, **self.expert_kwargs)
+        self.expert.reset(env.goal)
+
+    def act(self, obs: np.ndarray, env) -> np.ndarray:
+        if self.expert is None:
+            self.reset(env)
+        v, w = self.expert.command(env.pose, env.goal, env.radius, env.obstacle_positions,
+                                   env.obstacle_velocities, env.obstacle_radii)
+        return env.robot.limits.to_normalized(v, w)

@@ -1,0 +1,148 @@
+"""Pictures of worlds and episodes: static map, moving obstacles' tracks, robot path and goal (PNG, optional GIF).
+
+``iltd3 render --world test`` draws a world with its fixed runs; ``--controller expert|dwa`` or ``--model PATH``
+also drives runs and draws what happened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from iltd3_nav.sim.world import World, WorldError, load_world
+
+OUTCOME_COLOURS = {"reached": "tab:green", "collision": "tab:red", "timeout": "tab:orange", "": "tab:gray"}
+
+
+def draw_world(ax, world: World, *, runs: bool = False) -> None:
+    """Static geometry in black, moving obstacles' loops/areas dashed, and optionally the fixed runs."""
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    x0, y0, x1, y1 = world.bounds
+    for seg in world.segments:
+        ax.plot(seg[[0, 2]], seg[[1, 3]], color="black", lw=1.5)
+    for poly in world.polygons:
+        ax.add_patch(Polygon(poly, closed=True, color="0.35"))
+    for cx, cy, r in world.circles:
+        ax.add_patch(Circle((cx, cy), r, color="0.35"))
+    for m in world.moving:
+        if m.waypoints is not None:
+            loop = np.concatenate([m.waypoints, m.waypoints[:1]])
+            ax.plot(loop[:, 0], loop[:, 1], ls="--", lw=0.8, color="tab:purple", alpha=0.6)
+        else:
+            ax0, ay0, ax1, ay1 = m.area
+            ax.add_patch(Rectangle((ax0, ay0), ax1 - ax0, ay1 - ay0, fill=False, ls=":", ec="tab:purple"))
+    if runs:
+        for run in world.runs:
+            ax.plot([run.start[0], run.goal[0]], [run.start[1], run.goal[1]], lw=0.4, color="tab:blue", alpha=0.4)
+            ax.plot(*run.start[:2], "o", ms=3, color="tab:blue")
+            ax.plot(*run.goal, "*", ms=6, color="tab:green")
+    ax.set_xlim(x0 - 0.2, x1 + 0.2)
+    ax.set_ylim(y0 - 0.2, y1 + 0.2)
+    ax.set_aspect("equal")
+    ax.set_title(world.name)
+
+
+def draw_trajectory(ax, trajectory, *, robot_radius: float = 0.2) -> None:
+    """One episode (``evaluation.Trajectory``): obstacle tracks, robot path coloured by outcome, goal."""
+    from matplotlib.patches import Circle
+
+    colour = OUTCOME_COLOURS.get(trajectory.outcome, "tab:gray")
+    for k in range(trajectory.obstacles.shape[1]):
+        ax.plot(trajectory.obstacles[:, k, 0], trajectory.obstacles[:, k, 1], lw=0.8, color="tab:purple")
+    ax.plot(trajectory.poses[:, 0], trajectory.poses[:, 1], lw=1.5, color=colour)
+    ax.add_patch(Circle(trajectory.poses[-1, :2], robot_radius, fill=False, ec=colour))
+    ax.plot(*trajectory.poses[0, :2], "o", ms=4, color="tab:blue")
+    ax.plot(*trajectory.goal, "*", ms=10, color="tab:green")
+
+
+def save_png(world: World, trajectories: Sequence, path: Path, *, runs: bool = False) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 7))
+    draw_world(ax, world, runs=runs)
+    for trajectory in trajectories:
+        draw_trajectory(ax, trajectory)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def save_gif(world: World, trajectory, path: Path, *, every: int = 5, robot_radius: float = 0.2) -> Path:
+    """Animate one episode (every ``every``-th control step) with Pillow."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+    from PIL import Image
+
+    frames = []
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for t in range(0, len(trajectory.poses), every):
+        ax.clear()
+        draw_world(ax, world)
+        ax.plot(trajectory.poses[: t + 1, 0], trajectory.poses[: t + 1, 1], color="tab:blue")
+        ax.add_patch(Circle(trajectory.poses[t, :2], robot_radius, color="tab:blue"))
+        for k, m in enumerate(world.moving):
+            ax.add_patch(Circle(trajectory.obstacles[t, k], m.radius, color="tab:purple"))
+        ax.plot(*trajectory.goal, "*", ms=10, color="tab:green")
+        fig.canvas.draw()
+        frames.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())).convert("P"))
+    plt.close(fig)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(every * 100), loop=0)
+    return path
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="iltd3 render", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--world", default="test", help="world name or YAML path (default: test)")
+    who = parser.add_mutually_exclusive_group()
+    who.add_argument("--controller", choices=("expert", "dwa"), help="drive runs with a built-in controller")
+    who.add_argument("--model", type=Path, help="drive runs with an exported policy file")
+    parser.add_argument("--runs", default="0", help="run indices to drive, e.g. '0,3,7' or '0-9' (default: 0)")
+    parser.add_argument("--beams", type=int, default=1800, help="lidar beams (default: 1800)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    parser.add_argument("-o", "--output", type=Path, default=Path("out/render.png"),
+                        help="PNG to write (default: out/render.png)")
+    parser.add_argument("--gif", type=Path, help="also animate the first driven run into this GIF")
+    args = parser.parse_args(argv)
+    try:
+        world = load_world(args.world)
+        if args.controller is None and args.model is None:
+            print(save_png(world, [], args.output, runs=True))
+            return 0
+        from iltd3_nav.evaluation import EvaluationError, make_controller, run_episodes
+
+        indices = _parse_runs(args.runs, len(world.runs))
+        controller = make_controller(baseline=args.controller, model=args.model)
+        trajectories = run_episodes(controller, world, indices, beams=args.beams, seed=args.seed)
+    except (WorldError, ValueError, EvaluationError) as exc:
+        print(f"iltd3 render: {exc}", file=sys.stderr)
+        return 2
+    print(save_png(world, trajectories, args.output))
+    for t, i in zip(trajectories, indices, strict=True):
+        print(f"run {i}: {t.outcome} after {t.time_s:.1f} s, reward {t.reward:.1f}")
+    if args.gif:
+        print(save_gif(world, trajectories[0], args.gif))
+    return 0
+
+
+def _parse_runs(text: str, available: int) -> list[int]:
+    indices: list[int] = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        indices += list(range(int(lo), int(hi or lo) + 1))
+    if available and any(not 0 <= i < available for i in indices):
+        raise ValueError(f"run indices must be in 0..{available - 1}")
+    return indices
