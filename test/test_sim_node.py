@@ -29,7 +29,7 @@ from std_msgs.msg import String  # noqa: E402
 
 from iltd3_nav.nodes.sim import main, parse_request  # noqa: E402
 from iltd3_nav.sim.robot import integrate_pose  # noqa: E402
-from iltd3_nav.sim.world import Run  # noqa: E402
+from iltd3_nav.sim.world import Run, load_world  # noqa: E402
 
 pytestmark = pytest.mark.ros
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -113,6 +113,7 @@ def test_scans_arrive_at_the_configured_rate_with_sensor_qos(launch, probe):
     scans = collect(probe, LaserScan, "/scan", qos_profile_sensor_data)
     reliable = collect(probe, LaserScan, "/scan", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     clocks = collect(probe, Clock, "/clock", QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    late_goals = collect(probe, PoseStamped, "/goal_pose", 10)  # volatile, joins after the first episode began
     assert wait_for(lambda: len(scans) >= 40, timeout=20.0, spin=spin(probe)), sim.stdout and alive(sim)
 
     (info,) = probe.get_publishers_info_by_topic("/scan")
@@ -135,6 +136,10 @@ def test_scans_arrive_at_the_configured_rate_with_sensor_qos(launch, probe):
     ranges = np.asarray(msg.ranges)
     assert np.all((np.isinf(ranges)) | ((ranges >= msg.range_min) & (ranges <= msg.range_max)))
     assert clocks and max(seconds(c.clock) for _, c in clocks) >= stamps[0]
+    # A navigator that subscribes mid-episode (volatile QoS, like most) is sent the goal: run 0's.
+    assert wait_for(lambda: late_goals, timeout=10.0, spin=spin(probe))
+    goal = late_goals[0][1].pose.position
+    assert (goal.x, goal.y) == load_world("test").runs[0].goal
 
 
 @pytest.mark.parametrize("stamped", [False, True])
@@ -189,7 +194,6 @@ def test_episodes_report_outcomes_and_reset_to_given_runs(launch, probe, open_wo
     outcomes = collect(probe, String, "/sim/outcome")
     episodes = collect(probe, String, "/sim/episode", LATCHED)
     goals = collect(probe, PoseStamped, "/goal_pose", LATCHED)
-    late_goals = collect(probe, PoseStamped, "/goal_pose", 10)  # volatile, joins after the first episode began
     cmd = probe.create_publisher(Twist, "/cmd_vel", 10)
     reset = probe.create_publisher(String, "/sim/reset", 10)
     assert wait_for(lambda: goals and episodes and reset.get_subscription_count() >= 1
@@ -197,8 +201,6 @@ def test_episodes_report_outcomes_and_reset_to_given_runs(launch, probe, open_wo
     goal = goals[-1][1]
     assert goal.header.frame_id == "odom" and (goal.pose.position.x, goal.pose.position.y) == (10.0, 15.0)
     assert json.loads(episodes[-1][1].data)["run"] == 0
-    assert wait_for(lambda: late_goals, timeout=10.0, spin=spin(probe))  # re-sent to subscribers that join
-    assert late_goals[0][1].pose.position.y == 15.0
 
     def episode(request: dict | None, v: float, w: float = 0.0) -> dict:
         """Reset (if asked), drive at (v, w) until the episode ends, return its outcome report."""
@@ -220,7 +222,8 @@ def test_episodes_report_outcomes_and_reset_to_given_runs(launch, probe, open_wo
     # Fixed run 0 faces east, its goal is 5 m north: driving straight on, it times out after the 3 s limit.
     report = episode({"run": 0}, 0.5)
     assert report["outcome"] == "timeout" and report["run"] == 0
-    assert report["time_s"] == pytest.approx(3.0) and report["path_length_m"] == pytest.approx(1.5, abs=0.05)
+    # 0.5 m/s for 3 s, less the steps before the first command arrived (a reset starts the robot at rest).
+    assert report["time_s"] == pytest.approx(3.0) and 1.0 < report["path_length_m"] <= 1.5 + 1e-9
 
     report = episode({"start": [2.0, 2.0, 0.0], "goal": [3.0, 2.0]}, 0.5)  # 1 m straight ahead
     assert report["outcome"] == "reached" and report["run"] is None

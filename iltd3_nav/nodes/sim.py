@@ -30,6 +30,7 @@ import json
 import math
 import signal
 import sys
+import time
 from array import array
 from dataclasses import dataclass
 
@@ -57,6 +58,7 @@ from iltd3_nav.sim.world import Run, WorldError, load_world
 
 NODE_NAME = "sim"
 ON_DONE = ("hold", "next")
+GOAL_RESEND_DELAY = 1.0  # s of wall time; see on_goal_matched
 
 
 @dataclass(frozen=True)
@@ -172,6 +174,7 @@ class SimNode(Node):
         self.episode = -1
         self.command = (0.0, 0.0)
         self.command_time = -math.inf
+        self.goal_resend_at = math.inf  # steady-clock time of a pending second copy of the goal
 
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.scan_pub = self.create_publisher(LaserScan, "/scan", qos_profile_sensor_data)
@@ -257,6 +260,7 @@ class SimNode(Node):
         self.run_index = index
         self.current = run
         self.done = False
+        self.command_time = -math.inf  # a teleported robot starts at rest, waiting for a fresh command
         self.min_clearance = float(self.env.clearance()[0])
         self.send_goal()
         self.publish_json(self.episode_pub, {"episode": self.episode, "run": index, "start": list(run.start),
@@ -274,8 +278,11 @@ class SimNode(Node):
         self.goal_pub.publish(goal)
 
     def on_goal_matched(self, status) -> None:
+        """A subscriber joined mid-episode: send it the goal now, and once more a moment later, because the
+        writer can match before the (volatile) reader has matched it and would then drop the first copy."""
         if status.current_count_change > 0 and not self.done:
             self.send_goal()
+            self.goal_resend_at = time.monotonic() + GOAL_RESEND_DELAY
 
     def finish_episode(self) -> None:
         """Report the outcome once; then hold (robot stopped, world alive) or go on to the next episode."""
@@ -335,6 +342,10 @@ class SimNode(Node):
         self.publish_obstacles(now)
         if not self.done and self.env.outcome[0]:
             self.finish_episode()
+        if time.monotonic() >= self.goal_resend_at:
+            self.goal_resend_at = math.inf
+            if not self.done:
+                self.send_goal()
 
     def publish_odometry(self, now: Time) -> None:
         x, y, yaw = (float(v) for v in self.env.odom_pose[0])
