@@ -1,0 +1,102 @@
+"""iltd3 replay against the real navigator over DDS: finite commands within limits, deterministic per input."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import REPO, executable
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+DEMO_BAG = REPO / "bags" / "train-1-expert"
+
+
+@pytest.fixture
+def navigator(launch, tmp_path: Path):
+    """Start a fresh navigator on sim time with an untrained real model; call again for another fresh one."""
+    from iltd3_nav.export import export_random_policy
+
+    model = export_random_policy(tmp_path / "model.pt", seed=3)
+    running = []
+
+    def stop_all():
+        for proc in running:  # on a frozen sim clock the navigator's spin never wakes for SIGINT: kill it
+            proc.kill()
+            proc.wait(timeout=15)
+
+    def start():
+        stop_all()
+        log = (tmp_path / f"navigator{len(running)}.log").open("w")  # a pipe nobody reads could fill up
+        running.append(launch([*executable("navigator"), "--ros-args", "-p", "use_sim_time:=true",
+                               "-p", f"model_path:={model}"], stdout=log))
+
+    yield start
+    stop_all()
+
+
+def replay(bag: Path, out: Path, env: dict, *extra: str) -> subprocess.CompletedProcess:
+    run = subprocess.run([*executable("iltd3"), "replay", str(bag), "--out", str(out), "--rate", "0",
+                          "--no-progress", *extra], env=env, capture_output=True, text=True, timeout=180)
+    assert run.returncode == 0, run.stdout + run.stderr
+    return run
+
+
+def commands(bag: Path) -> list[tuple[int, float, float]]:
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == "/cmd_vel"]
+        out = []
+        for conn, t, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            twist = getattr(msg, "twist", msg)
+            out.append((t, twist.linear.x, twist.angular.z))
+    return out
+
+
+def check_limits(cmds: list[tuple[int, float, float]]) -> None:
+    v, w = np.array(cmds)[:, 1:].T
+    assert np.isfinite(v).all() and np.isfinite(w).all()
+    assert v.min() >= 0.0 and v.max() <= 0.5 + 1e-9 and np.abs(w).max() <= 1.0 + 1e-9
+
+
+def test_replay_is_deterministic_for_the_same_bag_and_model(tmp_path, ros_env, navigator) -> None:
+    runs = []
+    for name in ("a", "b"):
+        navigator()  # each replay meets a navigator fresh from start-up
+        replay(DEMO_BAG, tmp_path / name, ros_env, "--duration", "8")
+        runs.append(commands(tmp_path / name))
+    first, second = runs
+    assert len(first) > 30
+    check_limits(first)
+    assert first == second  # same commands, logged at the times of the scans they answer
+
+
+def test_real_neato_teleop_replays_cleanly(tmp_path, ros_env, navigator,
+                                                                 shared_data: Path) -> None:
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    bag = shared_data / "real-bags" / "neato-lds-teleop" / "test-bag"
+    navigator()
+    run = replay(bag, tmp_path / "neato", ros_env, "--goal", "-3", "3")  # off the drive: never reached
+    assert "replayed 243 scans" in run.stdout
+    cmds = commands(tmp_path / "neato")
+    assert len(cmds) > 100
+    check_limits(cmds)
+    with AnyReader([tmp_path / "neato"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        states = {reader.deserialize(raw, c.msgtype).data.split('"state":"')[1].split('"')[0]
+                  for c, _, raw in reader.messages([c for c in reader.connections
+                                                    if c.topic == "/navigator/status"])}
+    assert counts["/scan"] == 243 and counts["/odom"] == 290 and counts["/goal_pose"] == 1
+    assert "navigating" in states and "error" not in states
+
+
+def test_replay_without_a_navigator_says_so(tmp_path, ros_env) -> None:
+    run = subprocess.run([*executable("iltd3"), "replay", str(DEMO_BAG), "--out", str(tmp_path / "x"), "--wait",
+                          "2"], env=ros_env, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 1 and "no navigator" in run.stderr
