@@ -6,17 +6,19 @@ by more than ``max_clock_offset`` (unsynchronised clocks): then receive times fo
 header, log). With that clock:
 - pose: the odometry linearly interpolated at the scan's time (yaw unwrapped first); scans outside the
   odometry's span or in a gap longer than ``max_odom_gap`` are dropped;
-- action: the command in effect, i.e. the last /cmd_vel (Twist or TwistStamped) received before the scan;
+- action: the command in effect, i.e. the last /cmd_vel (Twist or TwistStamped) at or before the scan;
   keyboard teleop publishes only on key presses, so a command holds until the next one unless
   ``command_timeout`` > 0 makes it expire to a stop (a driver watchdog);
 - observation: ``perception.abstract_scan`` + ``normalize_observation``, the code the robot runs.
 
 Episodes (a drive from a start to a goal): a /goal_pose message starts one; the next goal, reaching the goal
 (within ``goal_tolerance``) or an /episode ``end ...`` message ends it; an /episode ``start`` without a goal
-starts one whose goal is where it ends. A bag without goals uses hindsight goals: the pose where the drive
-ended, per bag or per ``hindsight_segment`` seconds. ``drop_stationary`` removes stretches of at least
-``stationary_time`` s in which the command is zero and the robot does not move (the episode is split there
-so no history spans the cut). Commands outside the action limits (e.g. reversing) are clipped and counted.
+starts one whose goal is where it ends; episodes whose end mark names an outcome in ``drop_outcomes``
+(default: collision) are dropped as failed demonstrations. A bag without goals uses hindsight goals: the
+pose where the drive ended, per bag or per ``hindsight_segment`` seconds. ``drop_stationary`` removes
+stretches of at least ``stationary_time`` s in which the command is zero and the robot does not move (the
+episode is split there so no history spans the cut). Commands outside the action limits (e.g. reversing)
+are clipped and counted.
 
 Bags: rosbag2 MCAP and sqlite3 directories and ROS 1 ``.bag`` files via rosbags' AnyReader; bare ``.mcap``
 files and MCAP bags AnyReader rejects (a killed recording without summary, damage) are read chunk by chunk
@@ -85,6 +87,7 @@ class ExtractOptions:
     stationary_speed: float = 0.01
     stationary_turn: float = 0.02
     min_episode_steps: int = 2
+    drop_outcomes: tuple[str, ...] = ("collision",)
 
     def to_dict(self) -> dict:
         data = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -466,13 +469,19 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
 
 
+def _mark(text: str) -> tuple[str, str]:
+    """An /episode message as (kind, outcome): "end collision" -> ("end", "collision")."""
+    kind, _, outcome = text.partition(" ")
+    return kind, outcome.strip()
+
+
 def _episodes(t: np.ndarray, poses: np.ndarray, valid: np.ndarray, timeline: Timeline, options: ExtractOptions,
               report: Report, name: str) -> tuple[np.ndarray, np.ndarray]:
     """Episode id per scan (-1: in no episode) and the goal per scan, from goals, marks or hindsight."""
     episode = np.full(len(t), -1, dtype=np.int64)
     goals = np.full((len(t), 2), np.nan)
     events = sorted([(g[0], "goal", (g[1], g[2])) for g in timeline.goals.tolist()]
-                    + [(m_t, text.split()[0] if text else "", None) for m_t, text in timeline.marks])
+                    + [(m_t, *_mark(text)) for m_t, text in timeline.marks if text])
     if not events:
         report.goal_mode[name] = "no goals: hindsight goals (pose where the drive ended)"
         segment = options.hindsight_segment
@@ -497,6 +506,10 @@ def _episodes(t: np.ndarray, poses: np.ndarray, valid: np.ndarray, timeline: Tim
             following = [ev for ev in events[k + 1:] if ev[1] in ("goal", "start", "end")]
             stop = following[0][0] if following else math.inf
             inside = (t >= t0) & (t < stop)
+            outcome = following[0][2] if following and following[0][1] == "end" else ""
+            if outcome in options.drop_outcomes:
+                report.drop(f"episodes ending '{outcome}'", int((inside & valid).sum()))
+                continue
             episode[inside] = current
             if goal is not None:
                 goals[inside] = goal
@@ -714,6 +727,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--drop-stationary", action="store_true", help="drop stretches where the robot stands still")
     p.add_argument("--stationary-time", type=float, default=d.stationary_time,
                    help="shortest standstill dropped (s)")
+    p.add_argument("--drop-outcomes", nargs="*", default=list(d.drop_outcomes), metavar="OUTCOME",
+                   help="drop episodes whose /episode end mark names one of these (e.g. collision timeout)")
     p.add_argument("--min-episode-steps", type=int, default=d.min_episode_steps, help="drop shorter episodes")
     return p
 
@@ -737,7 +752,7 @@ def main(argv: list[str]) -> int:
             hindsight_segment=args.hindsight_segment,
             command_timeout=args.command_timeout, max_odom_gap=args.max_odom_gap,
             drop_stationary=args.drop_stationary, stationary_time=args.stationary_time,
-            min_episode_steps=args.min_episode_steps)
+            min_episode_steps=args.min_episode_steps, drop_outcomes=tuple(args.drop_outcomes))
         dataset, report = extract(args.bags, options, progress=True)
     except (DatasetError, ValueError) as err:
         print(f"iltd3 dataset: {err}", file=sys.stderr)

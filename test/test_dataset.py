@@ -110,6 +110,11 @@ def test_episode_marks_start_and_end_episodes(tmp_path: Path) -> None:
     assert data.num_episodes == 2
     assert np.all((data.times < 1.0) | ((data.times >= 2.0) & (data.times < 3.0)))
     assert report.dropped["outside any episode"] == 20  # 1.05 .. 1.95 and 3.05 .. 3.95
+    crashed = hand_made_bag(tmp_path / "crashed", marks=[(0.0, "start"), (1.0, "end collision"), (2.0, "start"),
+                                                         (3.0, "end reached")])
+    data, report = extract_bag(crashed)
+    assert data.num_episodes == 1 and data.times.min() >= 2.0 and report.dropped["episodes ending 'collision'"] == 10
+    assert extract_bag(crashed, ExtractOptions(drop_outcomes=()))[0].num_episodes == 2
 
 
 def test_stationary_stretches_are_dropped_and_split_the_episode(tmp_path: Path) -> None:
