@@ -145,3 +145,13 @@ def test_unwritable_output_is_a_clear_error(tmp_path, launch) -> None:
     proc = start_recorder(launch, tmp_path / "file" / "bag")
     assert proc.wait(timeout=20) == 1
     assert "cannot create bag directory" in proc.stdout.read()
+
+
+def test_help_lists_the_parameters(ros_env) -> None:
+    import subprocess
+
+    run = subprocess.run([*executable("recorder"), "--help"], env=ros_env, capture_output=True, text=True,
+                         timeout=30)
+    assert run.returncode == 0
+    for name in ("output", "topics", "compression", "flush_period", "max_bag_size", "max_bag_duration"):
+        assert name in run.stdout

@@ -32,6 +32,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
 
 from iltd3_nav.bagio import BagError, BagWriter, TopicInfo, qos_profile
 
@@ -141,6 +142,14 @@ class Recorder(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv if argv is None else argv
+    extra = remove_ros_args(argv)[1:]
+    if any(a in ("-h", "--help") for a in extra):
+        print("usage: ros2 run iltd3_nav recorder [--ros-args -p NAME:=VALUE ...]\n\n" + __doc__)
+        return 0
+    if extra:
+        print(f"recorder: unexpected arguments {extra} (parameters go after --ros-args)", file=sys.stderr)
+        return 2
     rclpy.init(args=argv)
     try:
         node = Recorder()
