@@ -85,7 +85,8 @@ PARAMETERS = (
     Param("odom_drift", 0.0, "std of a per-episode multiplicative error on odometry's v and w"),
     Param("cmd_vel_stamped", False, "subscribe geometry_msgs/TwistStamped instead of Twist"),
     Param("cmd_vel_timeout", 0.5, "s of simulated time without /cmd_vel after which the robot stops; 0: never"),
-    Param("publish_goal", True, "publish each episode's goal on /goal_pose (latched) for a navigator"),
+    Param("publish_goal", True, "publish each episode's goal on /goal_pose for a navigator (at the episode's start "
+          "and to subscribers that join later)"),
     Param("odom_frame", "odom", "frame of odometry poses and published goals"),
     Param("base_frame", "base_link", "child frame of odometry"),
     Param("laser_frame", "laser", "frame of the scans (the lidar sits at the robot's centre)"),
@@ -152,6 +153,8 @@ class SimNode(Node):
         for name in ("scan_rate", "speed_up"):
             if not (math.isfinite(get(name)) and get(name) > 0.0):
                 raise StartupError(f"cannot start: parameter {name} must be > 0, got {get(name)}")
+        if not get("time_limit") >= 0.0:
+            raise StartupError(f"cannot start: time_limit must be >= 0, got {get('time_limit')}")
         if not 0.0 <= get("lidar_dropout") <= 1.0:
             raise StartupError(f"cannot start: lidar_dropout must be in [0, 1], got {get('lidar_dropout')}")
         try:
