@@ -293,8 +293,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed (1: recorded, 0: unpaced)")
     parser.add_argument("--goal", type=float, nargs=2, metavar=("X", "Y"),
                         help="goal in the odometry frame (default: the bag's goals, else the hindsight goal)")
-    parser.add_argument("--no-lockstep", dest="lockstep", action="store_false",
-                        help="do not wait for the navigator's answer to each scan")
+    parser.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True,
+                        help="wait for the navigator's answer to each scan before the next one")
     parser.add_argument("--settle", type=float, default=0.01,
                         help="lockstep: s to let the navigator handle odometry and goals before the next scan")
     parser.add_argument("--response-timeout", type=float, default=2.0, help="s to wait for an answer per scan")
@@ -305,7 +305,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--goal-topic", default="/goal_pose", help="goal topic (in the bag and played)")
     parser.add_argument("--cmd-topic", default="/cmd_vel", help="the navigator's command topic")
     parser.add_argument("--status-topic", default="/navigator/status", help="the navigator's status topic")
-    parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar")
     args = parser.parse_args(argv)
     if args.rate < 0 or not math.isfinite(args.rate):
         parser.error("--rate must be >= 0")

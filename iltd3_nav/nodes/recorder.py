@@ -29,6 +29,7 @@ import time
 from functools import partial
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -91,8 +92,10 @@ class Recorder(Node):
         )
         self.error: str | None = None
         self.subscriptions_by_topic: dict[str, object] = {}
-        self.create_timer(0.2, self._discover)
-        self.create_timer(self.writer.flush_period, self._flush)
+        # Wall-clock timers: with use_sim_time a paused or absent /clock must not stop discovery or flushing.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.2, self._discover, clock=steady)
+        self.create_timer(self.writer.flush_period, self._flush, clock=steady)
         self.get_logger().info(f"recording {sorted(self.wanted)} to {self.writer.path}")
         self._discover()
 
