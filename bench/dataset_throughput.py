@@ -5,9 +5,10 @@
 Writes a synthetic rosbag2 MCAP bag (zstd chunks) of a robot driving in a room: LaserScans and commands
 at 10 Hz, odometry at ``--odom-hz`` (the sim node's rate by default; real bases often publish 20-50 Hz).
 Then times, in the same process: rosbags' AnyReader reading and deserialising every scan (the floor any
-extraction pays), and ``extract_bag`` doing everything the dataset does (reading, odometry interpolation,
-command alignment, episodes, perception, normalisation). The best of ``--repeat`` runs is printed for each,
-with their ratio. Target (issue 6): >= 20,000 scans/s for the pipeline.
+extraction pays), the dataset's own reading of all its topics (``read_bag``), and ``extract_bag`` doing
+everything the dataset does (reading, odometry interpolation, command alignment, episodes, perception,
+normalisation). The best of ``--repeat`` runs is printed for each, with the pipeline / raw-read ratio.
+Target (issue 6): >= 20,000 scans/s for the pipeline.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 
 from iltd3_nav.bagio import make_odom, make_scan, make_twist, write_bag
-from iltd3_nav.dataset import extract_bag
+from iltd3_nav.dataset import ExtractOptions, Report, extract_bag, read_bag
 
 
 def synthetic_messages(scans: int, beams: int, odom_hz: int = 10, seed: int = 0):
@@ -83,8 +84,10 @@ def main() -> None:
         size = sum(f.stat().st_size for f in bag.glob("*.mcap")) / 1e6
         print(f"bag: {args.scans} scans x {args.beams} beams, odometry at {args.odom_hz} Hz, {size:.0f} MB (zstd MCAP)")
         raw_rate, raw_count = best_rate(rosbags_read, bag, args.repeat)
+        read_rate, _ = best_rate(lambda b: len(read_bag(b, ExtractOptions(), Report()).scans), bag, args.repeat)
         full_rate, full_count = best_rate(lambda b: len(extract_bag(b)[0]), bag, args.repeat)
     print(f"rosbags read + deserialize: {raw_rate:10,.0f} scans/s ({raw_count} scans)")
+    print(f"iltd3 dataset, read only:   {read_rate:10,.0f} scans/s (scans, odometry and commands)")
     print(f"iltd3 dataset pipeline:     {full_rate:10,.0f} scans/s ({full_count} samples kept)")
     print(f"pipeline / raw read: {full_rate / raw_rate:.2f}; target >= 20,000 scans/s: "
           f"{'met' if full_rate >= 20_000 else 'NOT met'}")
