@@ -258,7 +258,7 @@ def save_figure(world: World, trajectories: list[Trajectory], path: Path) -> Pat
     handles += [Line2D([], [], color="tab:purple", lw=0.8, label="moving obstacles"),
                 Line2D([], [], ls="", marker="o", color="tab:blue", label="start"),
                 Line2D([], [], ls="", marker="*", ms=10, color="tab:green", label="goal")]
-    ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.9)
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     reached = sum(t.outcome == "reached" for t in trajectories)
     ax.set_title(f"iltd3 demo: {world.name} world, {reached}/{len(trajectories)} goals reached (run numbers)")
     path.parent.mkdir(parents=True, exist_ok=True)
