@@ -475,13 +475,28 @@ def _mark(text: str) -> tuple[str, str]:
     return kind, outcome.strip()
 
 
+def _without_repeated_goals(events: list[tuple]) -> list[tuple]:
+    """Drop a goal that repeats the open episode's goal (latched goals re-sent to late subscribers): the
+    same goal again continues the drive, it does not start a new one."""
+    out, open_goal = [], None
+    for event in events:
+        if event[1] == "goal":
+            if open_goal is not None and np.allclose(event[2], open_goal, atol=1e-6):
+                continue
+            open_goal = event[2]
+        elif event[1] in ("start", "end"):
+            open_goal = None
+        out.append(event)
+    return out
+
+
 def _episodes(t: np.ndarray, poses: np.ndarray, valid: np.ndarray, timeline: Timeline, options: ExtractOptions,
               report: Report, name: str) -> tuple[np.ndarray, np.ndarray]:
     """Episode id per scan (-1: in no episode) and the goal per scan, from goals, marks or hindsight."""
     episode = np.full(len(t), -1, dtype=np.int64)
     goals = np.full((len(t), 2), np.nan)
-    events = sorted([(g[0], "goal", (g[1], g[2])) for g in timeline.goals.tolist()]
-                    + [(m_t, *_mark(text)) for m_t, text in timeline.marks if text])
+    events = _without_repeated_goals(sorted([(g[0], "goal", (g[1], g[2])) for g in timeline.goals.tolist()]
+                                            + [(m_t, *_mark(text)) for m_t, text in timeline.marks if text]))
     if not events:
         report.goal_mode[name] = "no goals: hindsight goals (pose where the drive ended)"
         segment = options.hindsight_segment

@@ -52,7 +52,10 @@ def ros_list(values: list) -> str:
 
 
 class Processes:
-    """Child nodes, stopped with SIGINT (then SIGKILL after a grace period) in reverse start order."""
+    """Child nodes, stopped with SIGTERM (then SIGKILL after a grace period) in reverse start order.
+
+    SIGTERM, not SIGINT: children of a backgrounded shell job ignore SIGINT, and a recorder that only gets the
+    SIGKILL would leave a bag without its index."""
 
     def __init__(self) -> None:
         self.procs: list[tuple[str, subprocess.Popen]] = []
@@ -68,7 +71,7 @@ class Processes:
     def stop(self, grace: float = 15.0) -> None:
         for _, proc in reversed(self.procs):
             if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
+                proc.send_signal(signal.SIGTERM)
             try:
                 proc.wait(timeout=grace)
             except subprocess.TimeoutExpired:

@@ -89,6 +89,12 @@ def test_reaching_the_goal_ends_the_episode_and_later_scans_are_dropped(tmp_path
     assert report.dropped["outside any episode"] == 40 - len(data)
 
 
+def test_a_repeated_goal_continues_its_episode(tmp_path: Path) -> None:
+    again = [("/goal_pose", "geometry_msgs/msg/PoseStamped", int(1.5 * S), make_goal(int(1.5 * S), 5.0, 0.0)[1])]
+    data, _ = extract_bag(hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), extra=again))
+    assert data.num_episodes == 1 and len(data) == 40
+
+
 def test_hindsight_goal_is_where_the_drive_ended_and_segments_cut_episodes(tmp_path: Path) -> None:
     bag = hand_made_bag(tmp_path / "bag")
     data, report = extract_bag(bag)
