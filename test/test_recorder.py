@@ -155,3 +155,28 @@ def test_help_lists_the_parameters(ros_env) -> None:
     assert run.returncode == 0
     for name in ("output", "topics", "compression", "flush_period", "max_bag_size", "max_bag_duration"):
         assert name in run.stdout
+
+
+def _file_size_limit() -> None:
+    """In the recorder's process: writes past 300 kB fail with EFBIG (SIG_IGN survives exec), like a full disk."""
+    import resource
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
+
+
+def test_full_disk_stops_recording_with_a_clear_error_and_keeps_the_data(tmp_path, launch, node) -> None:
+    from sensor_msgs.msg import LaserScan
+
+    bag = tmp_path / "full"
+    recorder = launch([*executable("recorder"), "--ros-args", "-p", f"output:={bag}", "-p", "compression:=none",
+                       "-p", "chunk_size:=20000"], preexec_fn=_file_size_limit)
+    scans = node.create_publisher(LaserScan, "/scan", 100)
+    assert wait_for(lambda: scans.get_subscription_count() > 0, 15.0, spin(node))
+    scan = LaserScan(angle_min=-3.14, angle_increment=0.01, range_min=0.1, range_max=5.0, ranges=[1.0] * 2000)
+    assert wait_for(lambda: (scans.publish(scan), recorder.poll() is not None)[1], 30.0, spin(node))
+    assert recorder.wait(timeout=10) == 1
+    output = recorder.stdout.read()
+    assert "recording stopped" in output and "full_0.mcap" in output
+    contents = read_mcap(bag / "full_0.mcap")
+    assert len(contents.messages) > 10 and contents.channels[1].topic == "/scan"
