@@ -170,10 +170,8 @@ class BagWriter:
 
     def add_topic(self, info: TopicInfo) -> int:
         """Register a topic (any time, also mid-recording); returns the id ``write`` takes."""
-        schema, type_hash = (info.schema, info.type_hash) if info.schema is not None else ("", "")
-        if info.schema is None:
-            schema, type_hash = _schema_and_hash(info.type)
-        topic = _Topic(info, schema, info.type_hash or type_hash)
+        schema, known_hash = (info.schema, "") if info.schema is not None else _schema_and_hash(info.type)
+        topic = _Topic(info, schema, info.type_hash or known_hash)
         self._topics.append(topic)
         self._guard(self._register, topic)
         return len(self._topics) - 1
@@ -195,6 +193,8 @@ class BagWriter:
         self.closed = True
         if self.failed:
             self._abandon_file()
+            with contextlib.suppress(OSError):  # counts so far, if the disk takes even that
+                self._write_metadata()
             return
         self._guard(self._finish_file)
         self._guard(self._write_metadata)
@@ -212,8 +212,8 @@ class BagWriter:
         try:
             function(*args)
         except OSError as err:
-            file = self._files[-1].path if self._files else self.path
-            self.failed = f"cannot write {self.path / file if self._files else file}: {err.strerror or err}"
+            where = self.files[-1] if self._files else self.path
+            self.failed = f"cannot write {where}: {err.strerror or err}"
             self._abandon_file()
             raise BagError(f"{self.failed}; recording stopped, the data written before stays readable") from err
 
