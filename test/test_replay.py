@@ -100,3 +100,19 @@ def test_replay_without_a_navigator_says_so(tmp_path, ros_env) -> None:
     run = subprocess.run([*executable("iltd3"), "replay", str(DEMO_BAG), "--out", str(tmp_path / "x"), "--wait",
                           "2"], env=ros_env, capture_output=True, text=True, timeout=60)
     assert run.returncode == 1 and "no navigator" in run.stderr
+
+
+def test_inputs_and_hindsight_goal_without_ros(shared_data: Path) -> None:
+    from iltd3_nav.replay import ReplayError, hindsight_goal, read_inputs
+
+    neato = read_inputs(shared_data / "real-bags" / "neato-lds-teleop" / "test-bag", "/scan", "/odom", "/goal_pose")
+    assert sum(role == "scan" for _, role, _ in neato.messages) == 243 and not neato.goals
+    assert neato.odom_frame == "odom"
+    times = [t for t, _, _ in neato.messages]
+    assert times == sorted(times)
+    gx, gy = hindsight_goal(neato)
+    assert np.hypot(gx, gy) > 1.5  # the far end of a drive that returns near its start
+    demo = read_inputs(DEMO_BAG, "/scan", "/odom", "/goal_pose")
+    assert len(demo.goals) == 6
+    with pytest.raises(ReplayError, match="needs LaserScan on /scan and Odometry on /odom"):
+        read_inputs(shared_data / "real-bags" / "barc-rplidar" / "intersection.bag", "/scan", "/odom", "/goal_pose")
