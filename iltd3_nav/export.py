@@ -107,7 +107,7 @@ def export_random_policy(path: str | Path, *, algorithm: str = "il-td3", history
     configs = network_configs(algorithm, history=history)
     actors = [Actor(configs[name]) for name in PROPOSERS[algorithm]]
     critic = Critic(configs["critic"]) if algorithm == "il-td3" else None
-    main_net = configs.get("actor", configs["il_actor"])
+    main_net = configs["actor"] if "actor" in configs else configs["il_actor"]
     return export_policy(path, algorithm=algorithm, actors=actors, critic=critic, network=main_net,
                          extra={"untrained": True, "seed": seed})
 
