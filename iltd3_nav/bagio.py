@@ -17,15 +17,20 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import struct
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from typing import NamedTuple
 
 import yaml
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Header, Message, Schema
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
 ROS_DISTRO = "jazzy"
@@ -324,6 +329,14 @@ class BagWriter:
 # -- reading ----------------------------------------------------------------------------------------
 
 
+class RawMessage(NamedTuple):
+    """One message as stored: its channel, log time (ns) and serialized bytes."""
+
+    channel_id: int
+    log_time: int
+    data: bytes
+
+
 @dataclass
 class McapContents:
     """Everything readable from one MCAP file, in file order; ``problem`` says why reading stopped early."""
@@ -331,9 +344,42 @@ class McapContents:
     path: Path
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
-    messages: list[Message] = field(default_factory=list)
+    messages: list[RawMessage] = field(default_factory=list)
     profile: str = ""
     problem: str | None = None
+
+    def add(self, record) -> None:
+        if isinstance(record, Message):
+            self.messages.append(RawMessage(record.channel_id, record.log_time, record.data))
+        elif isinstance(record, Schema):
+            self.schemas[record.id] = record
+        elif isinstance(record, Channel):
+            self.channels[record.id] = record
+        elif isinstance(record, Header):
+            self.profile = record.profile
+
+
+_RECORD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time; then the data
+
+
+def _read_chunk(chunk: Chunk, contents: McapContents) -> None:
+    """Decompress and CRC-check a chunk, then split its records in place. mcap's reader builds a Python
+    record object per message, which made it the slowest step of reading a bag (profiled)."""
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = memoryview(stream.read(size))
+    position = 0
+    while position < size:
+        opcode, length = _RECORD.unpack_from(data, position)
+        body, position = position + 9, position + 9 + length
+        if position > size:
+            raise ValueError(f"a record of {length} bytes runs past the end of its chunk")
+        if opcode == Opcode.MESSAGE:
+            channel_id, _, log_time, _ = _MESSAGE.unpack_from(data, body)
+            contents.messages.append(RawMessage(channel_id, log_time, bytes(data[body + _MESSAGE.size:position])))
+        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            record_type = Schema if opcode == Opcode.SCHEMA else Channel
+            contents.add(record_type.read(ReadDataStream(io.BytesIO(data[body:position]))))
 
 
 def read_mcap(path: str | os.PathLike) -> McapContents:
@@ -356,32 +402,18 @@ def read_mcap(path: str | os.PathLike) -> McapContents:
             what = "empty" if not head else "no MCAP header" if head[:8] == b"\x89MCAP0\r\n" else "not MCAP"
             raise BagError(f"{path} is not a readable MCAP file ({what})")
         stream.seek(0)
-        reader = StreamReader(stream, validate_crcs=True, record_size_limit=size)
+        reader = StreamReader(stream, emit_chunks=True, validate_crcs=True, record_size_limit=size)
         try:
             for record in reader.records:
-                if isinstance(record, Message):
-                    contents.messages.append(record)
-                elif isinstance(record, Schema):
-                    contents.schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    contents.channels[record.id] = record
-                elif type(record).__name__ == "Header":
-                    contents.profile = record.profile
+                if isinstance(record, Chunk):
+                    _read_chunk(record, contents)
+                else:
+                    contents.add(record)
         except Exception as err:  # any decoding failure of damaged bytes (mcap, zstd, struct) is damage
-            detail = "the file ends early (no footer: a killed writer?)" if type(err).__name__ == "EndOfFile" \
+            detail = "the file ends early (no footer: a killed writer?)" if isinstance(err, EndOfFile) \
                 else str(err) or type(err).__name__
             contents.problem = f"damaged after {len(contents.messages)} readable messages: {detail}"
     return contents
-
-
-def iter_topic_messages(contents: McapContents, topics: set[str] | None = None
-                        ) -> Iterator[tuple[Channel, Schema | None, Message]]:
-    """Messages of ``contents`` (optionally only ``topics``) with their channel and schema."""
-    for message in contents.messages:
-        channel = contents.channels.get(message.channel_id)
-        if channel is None or (topics is not None and channel.topic not in topics):
-            continue
-        yield channel, contents.schemas.get(channel.schema_id), message
 
 
 def write_bag(path: str | os.PathLike, messages: Iterable[tuple[str, str, int, object]], **writer_options) -> Path:

@@ -20,9 +20,10 @@ stretches of at least ``stationary_time`` s in which the command is zero and the
 episode is split there so no history spans the cut). Commands outside the action limits (e.g. reversing)
 are clipped and counted.
 
-Bags: rosbag2 MCAP and sqlite3 directories and ROS 1 ``.bag`` files via rosbags' AnyReader; bare ``.mcap``
-files and MCAP bags AnyReader rejects (a killed recording without summary, damage) are read chunk by chunk
-with ``bagio.read_mcap`` and a warning. Topics of other or unknown types are skipped.
+Bags: MCAP (rosbag2 directories and bare ``.mcap`` files) chunk by chunk with ``bagio.read_mcap``, which
+also reads killed recordings without summary and the intact part of damaged files (with a warning);
+rosbag2 sqlite3 directories and ROS 1 ``.bag`` files via rosbags' AnyReader. Topics of other or unknown
+types are skipped.
 """
 
 from __future__ import annotations
@@ -301,29 +302,26 @@ def read_bag(path: str | os.PathLike, options: ExtractOptions, report: Report) -
     roles = _topic_roles(options)
     store = jazzy_store()
     streams = Streams()
-    if not (path.is_file() and path.suffix == ".mcap"):
-        from rosbags.highlevel import AnyReader
+    files = _mcap_files(path)
+    if files:  # bagio's chunk reader: faster than rosbags' and it reads killed or damaged files too
+        for k, file in enumerate(files):
+            _read_mcap_file(file, roles, store, streams, report, later_split=k > 0)
+        return streams
+    from rosbags.highlevel import AnyReader
 
-        try:
-            with AnyReader([path], default_typestore=store) as reader:
-                connections = _usable(path, [(c.topic, c.msgtype) for c in reader.connections], roles, report)
-                wanted = [c for c in reader.connections if (c.topic, c.msgtype) in connections]
-                for conn, stamp, raw in reader.messages(connections=wanted):
-                    role, t = roles[conn.topic][0], stamp * 1e-9
-                    if not (reader.is2 and _add_cdr_fast(streams, role, t, raw)):
-                        _add(streams, role, t, reader.deserialize(raw, conn.msgtype))
-            return streams
-        except Exception as err:  # rosbags raises many types for damaged bags; all mean "cannot read"
-            if path.suffix == ".bag":
-                return _read_ros1_standard_types(path, roles, err, report)
-            files = _mcap_files(path)
-            if not files:
-                raise DatasetError(f"{path}: cannot read bag: {err}") from err
-            report.warnings.append(f"{path}: {err}; reading its MCAP chunks directly")
-            streams = Streams()
-    for k, file in enumerate(_mcap_files(path)):
-        _read_mcap_file(file, roles, store, streams, report, later_split=k > 0)
-    return streams
+    try:
+        with AnyReader([path], default_typestore=store) as reader:
+            connections = _usable(path, [(c.topic, c.msgtype) for c in reader.connections], roles, report)
+            wanted = [c for c in reader.connections if (c.topic, c.msgtype) in connections]
+            for conn, stamp, raw in reader.messages(connections=wanted):
+                role, t = roles[conn.topic][0], stamp * 1e-9
+                if not (reader.is2 and _add_cdr_fast(streams, role, t, raw)):
+                    _add(streams, role, t, reader.deserialize(raw, conn.msgtype))
+        return streams
+    except Exception as err:  # rosbags raises many types for damaged bags; all mean "cannot read"
+        if path.suffix == ".bag":
+            return _read_ros1_standard_types(path, roles, err, report)
+        raise DatasetError(f"{path}: cannot read bag: {err}") from err
 
 
 def _read_ros1_standard_types(path: Path, roles: dict, cause: Exception, report: Report) -> Streams:
