@@ -62,8 +62,8 @@ def sector_centers(sectors: int = DEFAULT_SECTORS) -> np.ndarray:
 @lru_cache(maxsize=64)
 def _sector_layout(
     beams: int, angle_min: float, angle_increment: float, yaw_offset: float, sectors: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Beam permutation that groups beams by sector, reduceat start offsets, and the covered sectors.
+) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+    """Beam permutation that groups beams by sector (None: already grouped), reduceat offsets, covered sectors.
 
     Cached: a lidar's geometry does not change between scans, so the simulator and the robot pay for the
     binning once and each scan costs one gather plus one ``np.minimum.reduceat``.
@@ -79,7 +79,8 @@ def _sector_layout(
     covered, starts = np.unique(index[order], return_index=True)
     for array in (order, starts, covered):
         array.setflags(write=False)
-    return order, starts, covered
+    in_order = bool(np.all(order[1:] > order[:-1]))  # a scan from -pi counter-clockwise needs no gather
+    return (None if in_order else order), starts, covered
 
 
 def classify_ranges(
@@ -91,23 +92,24 @@ def classify_ranges(
     zero_means: ZeroMeaning = "invalid",
     above_max_means: AboveMaxMeaning = "no_return",
 ) -> np.ndarray:
-    """Map raw ranges to usable distances in [range_min, max_range], with +inf marking invalid beams.
+    """Map raw ranges to usable distances in [range_min, max_range] (float32), with +inf marking invalid beams.
 
     Works on any shape. The navigator uses it to count usable beams; ``abstract_scan`` takes minima of it.
+    It runs on every simulated and recorded scan, so the common case costs three array passes in float32
+    (LaserScan's own precision); the rare encodings are patched only where they occur.
     """
-    r = np.asarray(ranges, dtype=np.float64)
-    usable_max = min(max_range, range_max)
-    out = np.full(r.shape, np.inf)
+    r = np.asarray(ranges, dtype=np.float32)
+    too_close = np.float32(min(range_min, max_range))
     with np.errstate(invalid="ignore"):
-        in_band = (r >= range_min) & (r <= range_max)
-        out[in_band] = np.minimum(r[in_band], usable_max)
-        out[r == np.inf] = max_range
-        out[r == -np.inf] = min(range_min, max_range)
+        out = np.minimum(r, np.float32(min(max_range, range_max)))
+        out[~(r >= range_min)] = np.inf  # NaN, -inf, negatives, 0.0 and anything under range_min
+        if max_range > range_max or above_max_means == "invalid":  # else the minimum above got these right
+            out[r > range_max] = max_range if above_max_means == "no_return" else np.inf
+            out[r == np.inf] = max_range
+        if np.isneginf(r).any():
+            out[r == -np.inf] = too_close
         if zero_means != "invalid":
-            zero = r == 0.0
-            out[zero] = max_range if zero_means == "no_return" else min(range_min, max_range)
-        if above_max_means == "no_return":
-            out[np.isfinite(r) & (r > range_max)] = max_range
+            out[r == 0.0] = max_range if zero_means == "no_return" else too_close
     return out
 
 
@@ -160,7 +162,8 @@ def abstract_scan(
     distances = classify_ranges(
         r, range_min, range_max, max_range, zero_means=zero_means, above_max_means=above_max_means
     )
-    minima = np.minimum.reduceat(distances[..., order], starts, axis=-1)
+    grouped = distances if order is None else distances[..., order]
+    minima = np.minimum.reduceat(grouped, starts, axis=-1)
     minima[np.isinf(minima)] = invalid
     out = np.full((*r.shape[:-1], sectors), uncovered, dtype=np.float64)
     out[..., covered] = minima

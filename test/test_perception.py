@@ -95,10 +95,13 @@ def test_reversed_increment_for_an_upside_down_mount() -> None:
 def test_range_encodings_follow_rep117_and_the_chosen_defaults() -> None:
     raw = np.array([np.inf, -np.inf, np.nan, 0.0, 12.0, 0.05, -1.0, 2.0])
     got = classify_ranges(raw, range_min=0.1, range_max=10.0, max_range=5.0)
-    np.testing.assert_array_equal(got, [5.0, 0.1, np.inf, np.inf, 5.0, np.inf, np.inf, 2.0])
+    expected = np.array([5.0, 0.1, np.inf, np.inf, 5.0, np.inf, np.inf, 2.0], dtype=np.float32)
+    np.testing.assert_array_equal(got, expected)
     zero_free = classify_ranges(raw, 0.1, 10.0, 5.0, zero_means="no_return", above_max_means="invalid")
-    assert zero_free[3] == 5.0 and zero_free[4] == np.inf
-    assert classify_ranges(raw, 0.1, 10.0, 5.0, zero_means="too_close")[3] == 0.1
+    assert zero_free[0] == 5.0 and zero_free[3] == 5.0 and zero_free[4] == np.inf
+    assert classify_ranges(raw, 0.1, 10.0, 5.0, zero_means="too_close")[3] == np.float32(0.1)
+    beyond = classify_ranges(raw, 0.1, 10.0, max_range=15.0)  # P_max past the sensor: no return is P_max
+    assert beyond[0] == 15.0 and beyond[4] == 15.0 and beyond[7] == 2.0
 
 
 def test_uncovered_and_all_invalid_sectors_get_their_documented_values() -> None:
