@@ -140,8 +140,10 @@ def make_driver(world, runs, limits: ActionLimits, rate: float):
             if not (self.active and self.driving and self.pose is not None):
                 return
             positions, velocities, radii, _ = self.obstacles
+            # over ROS the discs' futures are unknown: predict them at constant velocity, (1, T + 1, M, 2)
+            tracks = positions[None, None] + self.expert.track_times[None, :, None, None] * velocities[None, None]
             v, w = self.expert.command(self.pose[None], np.array([self.runs[self.index].goal]), np.array([radius]),
-                                       positions[None], velocities[None], radii)
+                                       tracks, radii)
             cmd = TwistStamped()
             cmd.header.stamp, cmd.header.frame_id = msg.header.stamp, "base_link"
             cmd.twist.linear.x, cmd.twist.angular.z = float(v[0]), float(w[0])
