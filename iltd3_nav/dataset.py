@@ -313,10 +313,11 @@ def read_bag(path: str | os.PathLike, options: ExtractOptions, report: Report) -
         with AnyReader([path], default_typestore=store) as reader:
             connections = _usable(path, [(c.topic, c.msgtype) for c in reader.connections], roles, report)
             wanted = [c for c in reader.connections if (c.topic, c.msgtype) in connections]
+            bad = 0
             for conn, stamp, raw in reader.messages(connections=wanted):
-                role, t = roles[conn.topic][0], stamp * 1e-9
-                if not (reader.is2 and _add_cdr_fast(streams, role, t, raw)):
-                    _add(streams, role, t, reader.deserialize(raw, conn.msgtype))
+                bad += not _decode(streams, roles[conn.topic][0], stamp * 1e-9, raw, reader.is2,
+                                   lambda r=raw, c=conn: reader.deserialize(r, c.msgtype))
+        _warn_undecodable(path, bad, report)
         return streams
     except Exception as err:  # rosbags raises many types for damaged bags; all mean "cannot read"
         if path.suffix == ".bag":
@@ -359,18 +360,29 @@ def _read_mcap_file(file: Path, roles: dict, store, streams: Streams, report: Re
     channels = {c.id: (c.topic, contents.schemas[c.schema_id].name if c.schema_id in contents.schemas else "")
                 for c in contents.channels.values() if c.message_encoding == "cdr"}
     usable = _usable(file, list(set(channels.values())), roles, report)
+    bad = 0
     for message in contents.messages:
         topic_type = channels.get(message.channel_id)
         if topic_type in usable:
-            role, t = roles[topic_type[0]][0], message.log_time * 1e-9
-            if _add_cdr_fast(streams, role, t, message.data):
-                continue
-            try:
-                msg = store.deserialize_cdr(message.data, topic_type[1])
-            except Exception as err:  # a corrupt payload inside an intact chunk: skip that message only
-                report.warnings.append(f"{file}: undecodable {topic_type[0]} message skipped ({err})")
-                continue
-            _add(streams, role, t, msg)
+            bad += not _decode(streams, roles[topic_type[0]][0], message.log_time * 1e-9, message.data, True,
+                               lambda m=message, tt=topic_type: store.deserialize_cdr(m.data, tt[1]))
+    _warn_undecodable(file, bad, report)
+
+
+def _decode(streams: Streams, role: str, t: float, raw: bytes, is_cdr: bool, deserialize) -> bool:
+    """Add one message (in place if it is ROS 2 CDR of a hot type); False for a corrupt payload, which is
+    skipped: one bad message inside an intact chunk must not cost the bag."""
+    try:
+        if not (is_cdr and _add_cdr_fast(streams, role, t, raw)):
+            _add(streams, role, t, deserialize())
+    except Exception:  # struct, numpy and rosbags errors all mean "these bytes are not that message"
+        return False
+    return True
+
+
+def _warn_undecodable(path: Path, count: int, report: Report) -> None:
+    if count:
+        report.warnings.append(f"{path}: {count} undecodable messages skipped")
 
 
 def _usable(path: Path, topic_types: Iterable[tuple[str, str]], roles: dict, report: Report) -> set:

@@ -228,3 +228,23 @@ def test_in_place_cdr_reading_matches_rosbags_deserialisation(shared_data: Path,
         assert fast.scan_geometry == slow.scan_geometry
         for a, b in zip(fast.scan_ranges, slow.scan_ranges, strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+def test_a_corrupt_message_is_skipped_not_fatal(tmp_path: Path) -> None:
+    from iltd3_nav.bagio import BagWriter, TopicInfo, jazzy_store
+
+    store = jazzy_store()
+    with BagWriter(tmp_path / "bag") as writer:
+        ids = {topic: writer.add_topic(TopicInfo(topic, type_name)) for topic, type_name in (
+            ("/scan", "sensor_msgs/msg/LaserScan"), ("/odom", "nav_msgs/msg/Odometry"),
+            ("/cmd_vel", "geometry_msgs/msg/Twist"))}
+        writer.write(ids["/cmd_vel"], 0, store.serialize_cdr(make_twist(0.2, 0.0)[1], "geometry_msgs/msg/Twist"))
+        for k in range(10):
+            t = k * S // 10
+            writer.write(ids["/odom"], t, store.serialize_cdr(make_odom(t, 0.0, 0.0, 0.0)[1], "nav_msgs/msg/Odometry"))
+            scan = make_scan(t + S // 20, np.full(BEAMS, 2.0), -math.pi, INCREMENT)[1]
+            payload = store.serialize_cdr(scan, "sensor_msgs/msg/LaserScan")
+            writer.write(ids["/scan"], t + S // 20, payload[:40] if k == 4 else payload)  # one truncated scan
+    data, report = extract_bag(tmp_path / "bag")
+    assert len(data) == 8  # 9 good scans; the last is after the odometry ends
+    assert any("1 undecodable messages skipped" in w for w in report.warnings)
