@@ -248,3 +248,14 @@ def test_a_corrupt_message_is_skipped_not_fatal(tmp_path: Path) -> None:
     data, report = extract_bag(tmp_path / "bag")
     assert len(data) == 8  # 9 good scans; the last is after the odometry ends
     assert any("1 undecodable messages skipped" in w for w in report.warnings)
+
+
+def test_neato_samples_train_behaviour_cloning(shared_data: Path) -> None:
+    """The contract with the learning code: load_dataset's arrays go straight into behaviour cloning."""
+    torch = pytest.importorskip("torch")
+    from iltd3_nav.agents.bc import train_bc
+
+    torch.set_num_threads(1)
+    data = load_dataset(shared_data / "real-bags" / "neato-lds-teleop" / "test-bag")
+    _, losses = train_bc(data.obs, data.actions, progress=False)
+    assert losses[-1] < 0.5 * losses[0]
