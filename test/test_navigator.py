@@ -311,6 +311,53 @@ def test_goal_reached_stops_and_reports(launch, rig, model):
     assert rig.commands and rig.commands[-1][1:] == (0.0, 0.0)
 
 
+class Recorder:
+    """Stands in for the cmd_vel publisher."""
+
+    def __init__(self) -> None:
+        self.sent: list[Twist] = []
+
+    def publish(self, msg: Twist) -> None:
+        self.sent.append(msg)
+
+
+@pytest.fixture
+def one_torch_thread():
+    """As in the navigator's main(): with two threads on a busy machine each tiny op waits on a descheduled
+    thread (measured here: 45 ms instead of 0.4 ms per decision)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def in_process_navigator(model: Path, **params) -> tuple[NavigatorNode, Recorder]:
+    """A navigator in this process whose commands land in a Recorder (call after rclpy.init())."""
+    node = NavigatorNode(parameter_overrides=[Parameter(k, value=v) for k, v in
+                                              {"model_path": str(model), **params}.items()])
+    node.cmd_pub = recorder = Recorder()
+    return node, recorder
+
+
+def test_period_mode_decides_at_the_model_control_period(ros_env, model, one_torch_thread):
+    rclpy.init()
+    node, recorder = in_process_navigator(model, goal_x=50.0, goal_y=0.0, control_mode="period")
+    scan, odom = scan_message(), odom_message()
+    try:
+        start = time.monotonic()
+        while time.monotonic() - start < 2.0:  # scans at up to 100 Hz for 2 s
+            node.on_odom(odom)
+            node.on_scan(scan)
+            rclpy.spin_once(node, timeout_sec=0.01)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+    assert 8 <= len(recorder.sent) <= 26  # ~20 decisions at the model's 0.1 s, not one per scan
+    assert all(within_limits(m.linear.x, m.angular.z) for m in recorder.sent)
+
+
 # --- fuzz: the scan handler in-process ------------------------------------------------------------------
 
 EXAMPLES, SCANS_PER_EXAMPLE = 1_000, 10  # 10,000 scans; each example is one lidar with its own geometry
@@ -359,22 +406,9 @@ coordinates = mostly(st.floats(-20.0, 20.0), st.sampled_from([math.nan, math.inf
 odometry = st.builds(odom_message, coordinates, coordinates, st.floats(-4.0, 4.0))
 
 
-class Recorder:
-    """Stands in for the cmd_vel publisher."""
-
-    def __init__(self) -> None:
-        self.sent: list[Twist] = []
-
-    def publish(self, msg: Twist) -> None:
-        self.sent.append(msg)
-
-
-def test_fuzz_scan_handler_every_command_finite_and_within_limits(ros_env, model):
+def test_fuzz_scan_handler_every_command_finite_and_within_limits(ros_env, model, one_torch_thread):
     rclpy.init()
-    node = NavigatorNode(parameter_overrides=[
-        Parameter("model_path", value=str(model)), Parameter("goal_x", value=50.0),
-        Parameter("goal_y", value=0.0)])  # never reached: poses stay within 20 m of the origin
-    node.cmd_pub = recorder = Recorder()
+    node, recorder = in_process_navigator(model, goal_x=50.0, goal_y=0.0)  # never reached: poses stay near 0
     states: dict[str, int] = {}
 
     @settings(max_examples=EXAMPLES, deadline=None, database=None,
