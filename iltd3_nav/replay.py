@@ -23,6 +23,7 @@ import argparse
 import contextlib
 import json
 import math
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -235,6 +236,8 @@ def replay(args: argparse.Namespace) -> tuple[int, int]:
         node.destroy_node()
         rclpy.try_shutdown()
         writer.close()
+        if writer.message_count == 0:  # nothing was played: leave no empty bag blocking a rerun with this --out
+            shutil.rmtree(out, ignore_errors=True)
     return scans, writer.message_count - len(timeline)
 
 

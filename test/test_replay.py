@@ -100,6 +100,7 @@ def test_replay_without_a_navigator_says_so(tmp_path, ros_env) -> None:
     run = subprocess.run([*executable("iltd3"), "replay", str(DEMO_BAG), "--out", str(tmp_path / "x"), "--wait",
                           "2"], env=ros_env, capture_output=True, text=True, timeout=60)
     assert run.returncode == 1 and "no navigator" in run.stderr
+    assert not (tmp_path / "x").exists()  # no empty bag left to block a rerun
 
 
 def test_inputs_and_hindsight_goal_without_ros(shared_data: Path) -> None:
