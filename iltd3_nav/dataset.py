@@ -18,7 +18,8 @@ starts one whose goal is where it ends; episodes whose end mark names an outcome
 pose where the drive ended, per bag or per ``hindsight_segment`` seconds. ``drop_stationary`` removes
 stretches of at least ``stationary_time`` s in which the command is zero and the robot does not move (the
 episode is split there so no history spans the cut). Commands outside the action limits (e.g. reversing)
-are clipped and counted.
+are clipped and counted. ``period`` > 0 resamples each episode to one sample per control period, the way the
+runtime samples its observation history (a slower lidar's scan is held, extra scans are dropped).
 
 Bags: MCAP (rosbag2 directories and bare ``.mcap`` files) chunk by chunk with ``bagio.read_mcap``, which
 also reads killed recordings without summary and the intact part of damaged files (with a warning);
@@ -29,6 +30,7 @@ types are skipped.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import os
@@ -88,6 +90,7 @@ class ExtractOptions:
     stationary_speed: float = 0.01
     stationary_turn: float = 0.02
     min_episode_steps: int = 2
+    period: float = 0.0
     drop_outcomes: tuple[str, ...] = ("collision",)
 
     def to_dict(self) -> dict:
@@ -641,6 +644,10 @@ def extract_bag(path: str | os.PathLike, options: ExtractOptions = ExtractOption
     long_enough = lengths[ids] >= options.min_episode_steps
     report.drop(f"episodes shorter than {options.min_episode_steps} steps", int((~long_enough).sum()))
     rows, obs, starts = rows[long_enough], obs[long_enough], starts[long_enough]
+    if options.period > 0:
+        picks, starts = _control_steps(t[rows], starts, options.period)
+        report.drop("scans between control steps", len(rows) - len(np.unique(picks)))
+        rows, obs = rows[picks], obs[picks]
     ids = np.cumsum(starts) - 1
     clipped = ((commands[rows, 0] < options.limits.v_min) | (commands[rows, 0] > options.limits.v_max)
                | (np.abs(commands[rows, 1]) > options.limits.w_max))
@@ -659,6 +666,26 @@ def extract_bag(path: str | os.PathLike, options: ExtractOptions = ExtractOption
         metadata={},
     )
     return dataset, report
+
+
+def _control_steps(times: np.ndarray, starts: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
+    """One row per control period, the way ``runtime.NavigationPolicy`` builds its history: steps open at
+    t0 + k * period; the first scan at (or, within the runtime's tolerance, just before) a boundary opens
+    it; a step no scan opens holds the previous one (a lidar slower than 1/period). Returns row indices
+    (with repeats) and the new episode starts."""
+    from iltd3_nav.runtime import BOUNDARY_TOLERANCE
+
+    bounds = [*np.flatnonzero(starts).tolist(), len(times)]
+    picks, new_starts = [], []
+    for first, stop in itertools.pairwise(bounds):
+        steps = np.floor((times[first:stop] - times[first]) / period + BOUNDARY_TOLERANCE).astype(np.int64)
+        openers = np.flatnonzero(np.diff(np.concatenate([[-1], steps])) > 0)
+        held = np.searchsorted(steps[openers], np.arange(steps[openers][-1] + 1), side="right") - 1
+        picks.append(first + openers[held])
+        new_starts.append(np.arange(len(held)) == 0)
+    if not picks:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
+    return np.concatenate(picks), np.concatenate(new_starts)
 
 
 def _metadata(sources: list[str], options: ExtractOptions, report: Report, dataset: Dataset | None) -> dict:
@@ -754,6 +781,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="shortest standstill dropped (s)")
     p.add_argument("--drop-outcomes", nargs="*", default=list(d.drop_outcomes), metavar="OUTCOME",
                    help="drop episodes whose /episode end mark names one of these (e.g. collision timeout)")
+    p.add_argument("--period", type=float, default=d.period,
+                   help="one sample per control period (s), as the runtime samples its history: scans "
+                        "between steps dropped, a slower lidar's scans held (0: one sample per scan)")
     p.add_argument("--min-episode-steps", type=int, default=d.min_episode_steps, help="drop shorter episodes")
     return p
 
@@ -777,7 +807,7 @@ def main(argv: list[str]) -> int:
             hindsight_segment=args.hindsight_segment,
             command_timeout=args.command_timeout, max_odom_gap=args.max_odom_gap,
             drop_stationary=args.drop_stationary, stationary_time=args.stationary_time,
-            min_episode_steps=args.min_episode_steps, drop_outcomes=tuple(args.drop_outcomes))
+            min_episode_steps=args.min_episode_steps, period=args.period, drop_outcomes=tuple(args.drop_outcomes))
         dataset, report = extract(args.bags, options, progress=True)
     except (DatasetError, ValueError) as err:
         print(f"iltd3 dataset: {err}", file=sys.stderr)

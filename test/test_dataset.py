@@ -95,6 +95,16 @@ def test_a_repeated_goal_continues_its_episode(tmp_path: Path) -> None:
     assert data.num_episodes == 1 and len(data) == 40
 
 
+def test_period_resamples_episodes_like_the_runtime_history(tmp_path: Path) -> None:
+    bag = hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0))  # 40 usable scans at 10 Hz
+    held, _ = extract_bag(bag, ExtractOptions(period=0.05))  # a lidar at half the control rate: each scan held
+    assert len(held) == 79 and held.num_episodes == 1
+    np.testing.assert_allclose(held.times[:4], [0.05, 0.05, 0.15, 0.15])
+    thinned, report = extract_bag(bag, ExtractOptions(period=0.2))  # twice the control rate: every other scan
+    assert len(thinned) == 20 and report.dropped["scans between control steps"] == 20
+    np.testing.assert_allclose(np.diff(thinned.times), 0.2)
+
+
 def test_hindsight_goal_is_where_the_drive_ended_and_segments_cut_episodes(tmp_path: Path) -> None:
     bag = hand_made_bag(tmp_path / "bag")
     data, report = extract_bag(bag)
