@@ -8,9 +8,7 @@ PYTHON ?= python3.11
 VENV := .venv
 STAMP := $(VENV)/.installed
 BUILD_STAMP := install/.built
-# Activate the venv, make rclpy's packages visible in the ament index, overlay the colcon build.
-ROS_ENV := source $(VENV)/bin/activate && export AMENT_PREFIX_PATH=$$VIRTUAL_ENV && \
-	source install/setup.bash && export ROS_AUTOMATIC_DISCOVERY_RANGE=$${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
+ROS_ENV := source env.sh
 PYTEST_ARGS ?=
 
 .PHONY: setup build demo test lint reproduce clean
