@@ -13,6 +13,8 @@ scans got no answer inside their period (``missed``), how many commands never ca
 commands received, after a final drain), and the target process's CPU time per scan (from /proc, utime +
 stime). The echo relay runs once per beam count at the highest rate: what DDS and rclpy cost without the
 navigator; the navigator/echo ratio is printed. Target (issue 5): p99 < 2 ms, nothing dropped at 40 Hz.
+Last, without DDS, it times in this process one odometry + scan handling of a navigator node and, within it,
+the policy's act() and the safety layer's scan check: where the navigator's share of the latency goes.
 """
 
 from __future__ import annotations
@@ -90,6 +92,21 @@ def navigator_command() -> list[str]:
     return [sys.executable, "-m", "iltd3_nav.nodes.navigator"]
 
 
+def bench_messages(beams: int):
+    """A 360-degree scan with a wall at 3 m all round, and odometry at the origin."""
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import LaserScan
+
+    scan = LaserScan()
+    scan.header.frame_id = "laser"
+    scan.angle_min, scan.angle_increment = -math.pi, 2 * math.pi / beams
+    scan.range_min, scan.range_max = 0.1, 10.0
+    scan.ranges = np.full(beams, 3.0, dtype=np.float32)
+    odom = Odometry()
+    odom.header.frame_id, odom.pose.pose.orientation.w = "odom", 1.0
+    return scan, odom
+
+
 class Bench:
     """The publishing/receiving side, in this process."""
 
@@ -101,7 +118,6 @@ class Bench:
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import LaserScan
 
-        self.LaserScan, self.Odometry = LaserScan, Odometry
         rclpy.init()
         self.node = rclpy.create_node("navigator_latency_bench")
         self.executor = SingleThreadedExecutor()
@@ -131,21 +147,11 @@ class Bench:
             raise SystemExit(f"navigator_latency: {target} did not connect within {CONNECT_TIMEOUT_S:g} s "
                              f"(exit code {proc.poll()}); navigator log:\n{log.read_text()}")
 
-    def messages(self, beams: int):
-        scan = self.LaserScan()
-        scan.header.frame_id = "laser"
-        scan.angle_min, scan.angle_increment = -math.pi, 2 * math.pi / beams
-        scan.range_min, scan.range_max = 0.1, 10.0
-        scan.ranges = np.full(beams, 3.0, dtype=np.float32)
-        odom = self.Odometry()
-        odom.header.frame_id, odom.pose.pose.orientation.w = "odom", 1.0
-        return scan, odom
-
     def run(self, target: str, pid: int, beams: int, rate: float, scans: int) -> Result:
         from tqdm import tqdm
 
         scan_pub, odom_pub = self.pubs[target]
-        scan, odom = self.messages(beams)
+        scan, odom = bench_messages(beams)
         period = 1.0 / rate
         latencies: list[float] = []
         missed = 0
@@ -183,6 +189,45 @@ class Bench:
         rclpy.try_shutdown()
 
 
+def mean_us(call, calls: int) -> float:
+    for _ in range(WARMUP):
+        call()
+    start = time.perf_counter()
+    for _ in range(calls):
+        call()
+    return (time.perf_counter() - start) / calls * 1e6
+
+
+def breakdown_row(node, beams: int, calls: int) -> dict:
+    """Where the navigator's time goes, in this process without DDS: one odometry + scan handling (what the
+    node's callbacks do, publishing included), and inside it the policy's act() and the safety scan check."""
+    from iltd3_nav.safety import inspect_scan
+
+    scan, odom = bench_messages(beams)
+    ranges = np.frombuffer(scan.ranges, dtype=np.float32)
+    geometry = (scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max)
+    return {
+        "beams": beams,
+        "handler_us": mean_us(lambda: (node.on_odom(odom), node.on_scan(scan)), calls),
+        "policy_act_us": mean_us(lambda: node.policy.act(ranges, *geometry, pose=(0.0, 0.0, 0.0), goal=(100.0, 0.0),
+                                                         stamp=time.monotonic()), calls),
+        "inspect_scan_us": mean_us(lambda: inspect_scan(ranges, *geometry, stop_half_width=0.2), calls),
+    }
+
+
+def breakdown(model: Path, beams_list: list[int], calls: int) -> list[dict]:
+    from rclpy.parameter import Parameter
+
+    from iltd3_nav.nodes.navigator import NavigatorNode
+
+    node = NavigatorNode(parameter_overrides=[Parameter("model_path", value=str(model)),
+                                              Parameter("goal_x", value=100.0), Parameter("goal_y", value=0.0)])
+    try:
+        return [breakdown_row(node, beams, calls) for beams in beams_list]
+    finally:
+        node.destroy_node()
+
+
 def parse_args(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -203,6 +248,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if args.echo:
         return echo_main()
+    import torch
+
+    torch.set_num_threads(1)  # as the navigator's main() does (matters for the in-process breakdown)
     env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
            "ROS_DOMAIN_ID": os.environ.get("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))}
     os.environ.update(env)
@@ -229,18 +277,23 @@ def main(argv: list[str] | None = None) -> int:
                 for rate in sorted(args.rates):
                     results.append(bench.run("navigator", procs["navigator"].pid, beams, rate, args.scans))
                 results.append(bench.run("echo", procs["echo"].pid, beams, max(args.rates), args.scans))
-        finally:
-            bench.close()
             for proc in procs.values():
                 proc.send_signal(2)
             for proc in procs.values():
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
+                proc.wait(timeout=10)
+            rows = breakdown(model, args.beams, args.scans)  # after the DDS runs: nothing else listens now
+        finally:
+            bench.close()
+            for proc in procs.values():
+                if proc.poll() is None:
                     proc.kill()
     print_table(results)
+    print("\nin-process, no DDS (mean per call):")
+    for row in rows:
+        print(f"  {row['beams']:>6} beams: odom + scan handling {row['handler_us']:.0f} us, of which "
+              f"policy.act {row['policy_act_us']:.0f} us, safety inspect_scan {row['inspect_scan_us']:.0f} us")
     if args.json:
-        args.json.write_text(json.dumps([asdict(r) for r in results], indent=2) + "\n")
+        args.json.write_text(json.dumps({"dds": [asdict(r) for r in results], "in_process": rows}, indent=2) + "\n")
     return 0
 
 

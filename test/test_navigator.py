@@ -430,6 +430,7 @@ def test_fuzz_scan_handler_every_command_finite_and_within_limits(ros_env, model
     finally:
         node.destroy_node()
         rclpy.shutdown()
+    print(f"fuzz: {sum(states.values())} scans, final states {states}")  # shown with pytest -rP
     assert sum(states.values()) >= EXAMPLES * SCANS_PER_EXAMPLE
     policy_ran = states.get("navigating", 0) + states.get("blocked", 0)
     assert min(policy_ran, states.get("error", 0)) >= 1000, states  # the policy path and the refusals
