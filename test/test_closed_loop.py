@@ -86,6 +86,13 @@ def alive(*procs) -> bool:
     return all(p.poll() is None for p in procs)
 
 
+def logs(*procs) -> str:
+    """Stop the processes and return the tail of their output: the assertion message of a failed loop."""
+    for proc in procs:
+        proc.send_signal(signal.SIGTERM)
+    return "\n".join(line for proc in procs for line in proc.communicate(timeout=15)[0].splitlines()[-25:])
+
+
 def test_sim_and_navigator_reach_a_goal_in_the_test_world(launch, probe):
     if not SHIPPED_MODEL.is_file():
         pytest.skip(f"{SHIPPED_MODEL} is not trained and shipped yet (untrained policies do not reach goals)")
@@ -102,7 +109,7 @@ def test_sim_and_navigator_reach_a_goal_in_the_test_world(launch, probe):
     assert wait_for(lambda: len(watch.outcomes) > seen, timeout=90.0 / speed_up + 30.0, spin=spin(probe)), \
         alive(sim, nav)
     report = watch.outcomes[-1]
-    assert report["outcome"] == "reached", report
+    assert report["outcome"] == "reached", (report, logs(sim, nav))
     assert wait_for(lambda: watch.state() == "reached", timeout=10.0, spin=spin(probe))  # the navigator agrees
 
 

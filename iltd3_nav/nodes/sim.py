@@ -177,7 +177,7 @@ class SimNode(Node):
         self.episode = -1
         self.command = (0.0, 0.0)
         self.command_time = -math.inf
-        self.goal_resend_at = math.inf  # steady-clock time of a pending second copy of the goal
+        self.goal_sends: list[float] = []  # steady-clock times at which the goal is (re)sent; see tick
 
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.scan_pub = self.create_publisher(LaserScan, "/scan", qos_profile_sensor_data)
@@ -265,7 +265,9 @@ class SimNode(Node):
         self.done = False
         self.command_time = -math.inf  # a teleported robot starts at rest, waiting for a fresh command
         self.min_clearance = float(self.env.clearance()[0])
-        self.send_goal()
+        # The goal goes out at the next tick, after the odometry of the new start: a navigator that got the
+        # goal first could judge it against the previous episode's last pose (e.g. "reached" at once).
+        self.goal_sends = [-math.inf]
         self.publish_json(self.episode_pub, {"episode": self.episode, "run": index, "start": list(run.start),
                                              "goal": list(run.goal), "stamp": self.sim_time})
         where = "" if index is None else f" (run {index})"
@@ -285,7 +287,7 @@ class SimNode(Node):
         writer can match before the (volatile) reader has matched it and would then drop the first copy."""
         if status.current_count_change > 0 and not self.done:
             self.send_goal()
-            self.goal_resend_at = time.monotonic() + GOAL_RESEND_DELAY
+            self.goal_sends.append(time.monotonic() + GOAL_RESEND_DELAY)
 
     def finish_episode(self) -> None:
         """Report the outcome once; then hold (robot stopped, world alive) or go on to the next episode."""
@@ -330,7 +332,8 @@ class SimNode(Node):
 
     # --- stepping -----------------------------------------------------------------------------------
     def tick(self) -> None:
-        """One control step: apply the command, advance the world, publish clock, odometry, scan, obstacles."""
+        """One control step: apply the command, advance the world, publish clock, odometry, scan, obstacles,
+        then the goal if one is due."""
         v, w = self.command_in_effect()
         self.env.step_velocities(v, w)  # a finished episode holds the robot still; obstacles keep moving
         self.sim_ns += self.step_ns
@@ -345,8 +348,9 @@ class SimNode(Node):
         self.publish_obstacles(now)
         if not self.done and self.env.outcome[0]:
             self.finish_episode()
-        if time.monotonic() >= self.goal_resend_at:
-            self.goal_resend_at = math.inf
+        now_s = time.monotonic()
+        if any(t <= now_s for t in self.goal_sends):
+            self.goal_sends = [t for t in self.goal_sends if t > now_s]
             if not self.done:
                 self.send_goal()
 
