@@ -2,9 +2,10 @@
 
 It sees exactly what a learned policy could see on a robot - the raw lidar scan and the goal relative to
 odometry - and no map. Each step it rolls the commands reachable within one step of the previous one (the
-dynamic window) out as arcs in the robot frame, drops those passing within ``margin`` of a lidar point, and
-maximises ``heading * alignment + clearance * gap + velocity * speed + progress * distance gained``.
-Scan points are treated as static. With no admissible command it turns in place towards the goal.
+dynamic window) out as arcs in the robot frame, keeps the admissible ones (the robot can brake at ``brake``
+m/s^2 before the first lidar point within ``margin``), and maximises
+``heading * alignment + clearance * gap + velocity * speed + progress * distance gained``.
+Scan points are treated as static. Standing still too long (a local minimum) triggers a rotate recovery.
 """
 
 from __future__ import annotations
@@ -22,41 +23,67 @@ class DWA:
     """Batched DWA over envs: ``command(points, goal_xy, radius)`` with everything in the robot frame."""
 
     def __init__(self, limits: ActionLimits | None = None, *, horizon: float = 2.0, rollout_steps: int = 10,
-                 margin: float = 0.05, heading: float = 1.0, clearance: float = 0.4, velocity: float = 0.3,
-                 progress: float = 0.5, clearance_cap: float = 1.0, dt: float = 0.1) -> None:
+                 margin: float = 0.1, heading: float = 1.0, clearance: float = 0.4, velocity: float = 1.0,
+                 heading_time: float = 0.4, stuck_steps: int = 10, recovery_steps: int = 15,
+                 progress: float = 0.5, clearance_cap: float = 1.0, brake: float = 0.5, dt: float = 0.1) -> None:
         self.limits = limits or ActionLimits()
         self.commands = command_fan(self.limits.v_max, self.limits.w_max, 6, 11, self.limits.v_min)
         self.times = np.linspace(horizon / rollout_steps, horizon, rollout_steps)
         self.rollouts = arc_rollouts(np.zeros(3), self.commands[:, 0], self.commands[:, 1], self.times)  # (K, T, 3)
-        self.margin, self.clearance_cap = margin, clearance_cap
+        self.margin, self.clearance_cap, self.brake = margin, clearance_cap, brake
         self.weights = (heading, clearance, velocity, progress)
         self.max_change = np.array([0.4 * self.limits.v_max, 0.8 * self.limits.w_max]) * (dt / 0.1)
         self.horizon = horizon
+        self.stuck_steps, self.recovery_steps = stuck_steps, recovery_steps
+        self.heading_step = int(np.argmin(np.abs(self.times - heading_time)))
         self.previous = np.zeros((0, 2))
 
     def reset(self, num_envs: int) -> None:
         self.previous = np.zeros((num_envs, 2))
+        self._standing = np.zeros(num_envs, dtype=np.int64)
+        self._recovering = np.zeros(num_envs, dtype=np.int64)
+        self._turn = np.ones(num_envs)
 
     def command(self, points: np.ndarray, goal: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(v, w) per env from obstacle points (E, P, 2), goal (E, 2) and robot radius (E,), robot frame."""
         xy = self.rollouts[..., :2]  # (K, T, 2)
         diff = xy[None, :, :, None, :] - points[:, None, None, :, :]  # (E, K, T, P, 2)
-        gap = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=(-1, -2))) - radius[:, None]  # (E, K)
+        gap = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=-1)) - radius[:, None, None]  # (E, K, T)
+        hit = gap < self.margin
+        first_hit = np.where(hit.any(-1), hit.argmax(-1), len(self.times))
+        # distance travelled before the first contact (the rollout's end if none)
+        travelled = np.abs(self.commands[:, 0]) * np.concatenate([[0.0], self.times])[first_hit]
+        # Fox et al.'s admissible velocities: the robot can still brake to a stop before the obstacle
+        admissible = (self.commands[None, :, 0] ** 2 <= 2.0 * self.brake * travelled) | ~hit.any(-1)
+        admissible &= first_hit > 0
+        clearance = np.where(first_hit > 0, np.min(np.where(hit, np.inf, gap), axis=-1), 0.0)
         end = self.rollouts[:, -1]  # (K, 3)
         to_goal = goal[:, None, :] - end[None, :, :2]
-        alignment = 1.0 - np.abs(np.mod(np.arctan2(to_goal[..., 1], to_goal[..., 0]) - end[None, :, 2] + math.pi,
-                                        2 * math.pi) - math.pi) / math.pi
+        # heading is judged a short way into the arc, so a slow turn along an obstacle beats standing still
+        near = self.rollouts[:, self.heading_step]
+        to_goal_near = goal[:, None, :] - near[None, :, :2]
+        alignment = 1.0 - np.abs(np.mod(np.arctan2(to_goal_near[..., 1], to_goal_near[..., 0]) - near[None, :, 2]
+                                        + math.pi, 2 * math.pi) - math.pi) / math.pi
         gained = (np.hypot(goal[:, 0], goal[:, 1])[:, None] - np.hypot(to_goal[..., 0], to_goal[..., 1])) / (
             self.limits.v_max * self.horizon)
         h, c, v, p = self.weights
-        score = (h * alignment + c * np.minimum(gap, self.clearance_cap) / self.clearance_cap
+        score = (h * alignment + c * np.minimum(clearance, self.clearance_cap) / self.clearance_cap
                  + v * self.commands[None, :, 0] / self.limits.v_max + p * gained)
-        admissible = (gap > self.margin) & within_window(self.commands, self.previous, self.max_change)
+        admissible &= within_window(self.commands, self.previous, self.max_change)
         best = np.argmax(np.where(admissible, score, -np.inf), axis=1)
         chosen = self.commands[best]
-        stuck = ~admissible.any(axis=1)
-        turn = np.sign(np.arctan2(goal[:, 1], goal[:, 0])) * self.limits.w_max
-        chosen[stuck] = np.stack([np.full(stuck.sum(), self.limits.v_min), turn[stuck]], axis=-1)
+        # rotate recovery (as in ROS navigation): standing still for stuck_steps, or no admissible command,
+        # starts recovery_steps of turning in place towards the more open side of the scan
+        standing = (chosen[:, 0] <= self.limits.v_min + 1e-9) | ~admissible.any(axis=1)
+        self._standing = np.where(standing, self._standing + 1, 0)
+        start = (self._standing >= self.stuck_steps) & (self._recovering == 0)
+        side = np.sign(np.sum(np.linalg.norm(points, axis=-1) * np.sign(points[..., 1]), axis=-1) + 1e-9)
+        self._turn = np.where(start, side, self._turn)
+        self._recovering = np.where(start, self.recovery_steps, np.maximum(self._recovering - 1, 0))
+        recover = self._recovering > 0
+        chosen[recover] = np.stack([np.full(recover.sum(), self.limits.v_min),
+                                    self._turn[recover] * self.limits.w_max], axis=-1)
+        self._standing[recover] = 0
         self.previous = chosen
         return chosen[:, 0].copy(), chosen[:, 1].copy()
 

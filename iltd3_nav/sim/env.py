@@ -36,8 +36,6 @@ MAX_SUBSTEP_MOTION = 0.02
 
 OUTCOMES = ("", "reached", "collision", "timeout")
 DROPOUT_CODES = {"inf": np.inf, "zero": 0.0, "nan": np.nan}
-YIELD_GAP = 0.1
-"""Moving discs stop this far (m) from the robot's disc rather than run into it."""
 RANDOM_WALK_TURN = 0.8
 """Heading diffusion (rad / sqrt(s)) of random-walking obstacles."""
 
@@ -425,9 +423,8 @@ class VecNavEnv:
     def _move_obstacles(self, h: float) -> None:
         """One substep of the moving discs; a disc whose next position is blocked waits and turns around.
 
-        Blocked means: inside a static obstacle, overlapping another disc, leaving a random walk's area, or
-        closer than ``YIELD_GAP`` to the robot. Discs give way to the robot like pedestrians do, so a
-        collision always means the robot drove into something.
+        Blocked means: inside a static obstacle, overlapping another disc, or leaving a random walk's area.
+        Discs ignore the robot (like the paper's moving obstacles): they cross its path and can run into it.
         """
         if not self.obstacle_radii.size:
             return
@@ -443,8 +440,6 @@ class VecNavEnv:
         area = self._areas[None]
         blocked |= walker & ((proposal[..., 0] < area[..., 0] + r) | (proposal[..., 1] < area[..., 1] + r)
                              | (proposal[..., 0] > area[..., 2] - r) | (proposal[..., 1] > area[..., 3] - r))
-        to_robot = np.linalg.norm(proposal - self.pose[:, None, :2], axis=-1)
-        blocked |= to_robot < r + self.radius[:, None] + YIELD_GAP
         both = r[:, None] + r[None, :]
         for others in (self.obstacle_positions, proposal):
             gap = np.linalg.norm(proposal[:, :, None, :] - others[:, None, :, :], axis=-1) - both
@@ -457,6 +452,17 @@ class VecNavEnv:
         self._direction = np.where(blocked & ~walker, -self._direction, self._direction)
         turn = blocked & walker
         self._heading = np.where(turn, self._rng.uniform(-math.pi, math.pi, turn.shape), self._heading)
+
+    def predict_obstacles(self, times: np.ndarray) -> np.ndarray:
+        """Ground truth for the expert: where the discs will be after ``times`` (T,) s, (E, T, M, 2).
+
+        Loop followers advance along their loops, random walkers keep their current velocity; blocking
+        (a disc waiting for another) is not foreseen.
+        """
+        t = np.asarray(times, dtype=np.float64)[None, :, None]
+        loops = self._loops.position(self._arc[:, None] + (self._direction * self._speed)[:, None] * t)
+        walks = self.obstacle_positions[:, None] + self.obstacle_velocities[:, None] * t[..., None]
+        return np.where(self._is_walker[None, None, :, None], walks, loops)
 
     # ------------------------------------------------------------------ sensing
     def _observe_lidar(self, ids: np.ndarray) -> None:

@@ -7,10 +7,11 @@ limits. Two layers:
 1. A geodesic cost-to-go field to the goal over a 0.1 m grid of the static map (wavefront relaxation; cells
    nearer to walls than the robot radius are blocked, cells within ``comfort`` of them cost more, so paths keep
    off walls and still fit the 0.8 m gap).
-2. A local planner that rolls a fan of constant (v, w) commands out as arcs for ``horizon`` s, drops those that
-   come within a margin of static obstacles or of moving discs extrapolated at their current velocity, and picks
-   the one ending lowest on the field (plus small penalties for turning and for changing the command).
-   When every command is unsafe it takes the one that stays safe longest.
+2. A local planner that rolls the commands reachable from the previous one (a dynamic window over a fan of
+   constant (v, w)) out as arcs for ``horizon`` s, drops those that come within a margin of static obstacles or
+   of the moving discs' predicted positions (the simulator's ground truth: loops followed ahead), penalises
+   time spent in the stretch a disc will sweep (discs ignore the robot), and picks the one ending lowest on the
+   field. When every command is unsafe it takes the one that keeps the widest gap.
 """
 
 from __future__ import annotations
@@ -127,10 +128,15 @@ class Expert:
             self._goals[changed] = goals[changed]
             self._previous[changed] = 0.0
 
-    def command(self, pose: np.ndarray, goal: np.ndarray, radius: np.ndarray,
-                obstacle_positions: np.ndarray, obstacle_velocities: np.ndarray,
+    @property
+    def track_times(self) -> np.ndarray:
+        """Times (s) at which ``command`` wants the discs' predicted positions: now and every rollout time."""
+        return np.concatenate([[0.0], self.times])
+
+    def command(self, pose: np.ndarray, goal: np.ndarray, radius: np.ndarray, tracks: np.ndarray,
                 obstacle_radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(v, w) in SI for each env from true pose (E, 3), goal (E, 2), robot radius (E,), and moving discs."""
+        """(v, w) in SI per env from true pose (E, 3), goal (E, 2), robot radius (E,) and the moving discs'
+        predicted positions ``tracks`` (E, T + 1, M, 2) at ``track_times``."""
         self._refresh(goal)
         pose = np.asarray(pose, dtype=np.float64)
         e = len(pose)
@@ -143,15 +149,13 @@ class Expert:
         moving_gap = np.full_like(static_gap, np.inf)
         in_tube = np.zeros(traj.shape[:2])
         if obstacle_radii.size:
-            # time-matched: where each disc will be at each rollout time, extrapolated at its velocity
-            future = obstacle_positions[:, None, None] + obstacle_velocities[:, None, None] * self.times[
-                None, None, :, None, None]  # (E, 1, T, M, 2)
-            gap = np.linalg.norm(xy[..., None, :] - future, axis=-1) - obstacle_radii - radius[..., None]
+            # time-matched: where each disc will be at each rollout time
+            gap = np.linalg.norm(xy[..., None, :] - tracks[:, None, 1:], axis=-1) - obstacle_radii - radius[..., None]
             moving_gap = gap.min(axis=-1)
-            # the stretch each disc sweeps over the horizon: waiting in it is risky (discs stop, turn back)
-            swept = np.concatenate([obstacle_positions, obstacle_positions + obstacle_velocities * self.times[-1]],
-                                   axis=-1)  # (E, M, 4)
-            tube = point_segment_distance(xy, swept) - obstacle_radii - radius[..., None]
+            # the stretch each disc covers over the horizon (coarse polyline): waiting in it is risky
+            knots = tracks[:, :: max(1, len(self.times) // 4)]  # (E, N, M, 2)
+            swept = np.concatenate([knots[:, :-1], knots[:, 1:]], axis=-1).reshape(e, -1, 4)
+            tube = point_segment_distance(xy, swept) - np.tile(obstacle_radii, knots.shape[1] - 1) - radius[..., None]
             in_tube = np.mean(np.any(tube < self.moving_margin, axis=-1), axis=-1)
         unsafe = (static_gap < self.static_margin) | (moving_gap < self.moving_margin + 0.03 * self.times)
         safe_steps = np.where(unsafe.any(-1), unsafe.argmax(-1), len(self.times))
@@ -194,6 +198,6 @@ class ExpertController:
     def act(self, obs: np.ndarray, env) -> np.ndarray:
         if self.expert is None:
             self.reset(env)
-        v, w = self.expert.command(env.pose, env.goal, env.radius, env.obstacle_positions,
-                                   env.obstacle_velocities, env.obstacle_radii)
+        tracks = env.predict_obstacles(self.expert.track_times)
+        v, w = self.expert.command(env.pose, env.goal, env.radius, tracks, env.obstacle_radii)
         return env.robot.limits.to_normalized(v, w)

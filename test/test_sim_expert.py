@@ -1,0 +1,55 @@
+"""The privileged expert and the DWA baseline drive real episodes."""
+
+import numpy as np
+
+from iltd3_nav.evaluation import Controller, run_episodes
+from iltd3_nav.sim import Run, VecNavEnv
+from iltd3_nav.sim.dwa import DWAController
+from iltd3_nav.sim.expert import CostField, ExpertController
+from iltd3_nav.sim.world import load_world, world_from_dict
+
+ROOM = world_from_dict({"name": "room", "bounds": [0, 0, 8, 8], "time_limit": 40.0,
+                        "boxes": [[4, 4, 1.5, 1.5, 0]], "runs": [{"start": [1, 4, 0], "goal": [7, 4]}]})
+
+
+def test_cost_field_goes_around_obstacles():
+    field = CostField(ROOM, radius=0.2)
+    f = field.compute(np.array([[7.0, 4.0]]))[0]
+    r, c = field.cell(np.array([1.0, 4.0]))
+    # the straight line is blocked by the box: the geodesic is longer than 6 m but finite
+    assert 6.0 < f[r, c] < 9.0
+    r, c = field.cell(np.array([4.0, 4.0]))
+    assert f[r, c] > 1e5  # inside the box
+
+
+def test_expert_reaches_goals_in_the_test_world():
+    expert = ExpertController()
+    assert isinstance(expert, Controller)
+    trajectories = run_episodes(expert, "test", [0, 6, 20], beams=360)
+    assert [t.outcome for t in trajectories] == ["reached"] * 3
+    assert all(t.min_clearance > 0 for t in trajectories)
+
+
+def test_expert_follows_goal_changes_under_autoreset():
+    env = VecNavEnv("train-1", 2, beams=90, seed=0)
+    obs, _ = env.reset()
+    expert = ExpertController()
+    expert.reset(env)
+    finished = 0
+    for _ in range(600):
+        obs, *_, info = env.step(expert.act(obs, env))
+        finished += int(np.sum(info["outcome"] == "reached"))
+        assert not np.any(info["outcome"] == "collision")
+    assert finished >= 3
+
+
+def test_dwa_avoids_the_box_using_only_the_scan():
+    dwa = DWAController()
+    env = VecNavEnv(ROOM, 1, beams=360, autoreset=False)
+    obs, _ = env.reset(options={"runs": [Run((1.0, 4.3, 0.0), (7.0, 4.3))]})
+    dwa.reset(env)
+    while env.outcome[0] == "":
+        obs, *_ = env.step(dwa.act(obs, env))
+    assert env.outcome[0] == "reached"
+    world = load_world("test")
+    assert run_episodes(DWAController(), world, [0], beams=360)[0].outcome in ("reached", "timeout", "collision")

@@ -1,0 +1,32 @@
+"""ActionLimits (the one normalised <-> SI mapping) and exact differential-drive integration."""
+
+import math
+
+import numpy as np
+import pytest
+
+from iltd3_nav.sim.robot import ActionLimits, integrate_pose
+
+
+def test_action_limits_round_trip_and_defaults():
+    limits = ActionLimits()
+    v, w = limits.to_si(np.array([[-1.0, -1.0], [0.0, 0.5], [1.0, 1.0], [3.0, -3.0]]))
+    np.testing.assert_allclose(v, [0.0, 0.25, 0.5, 0.5])
+    np.testing.assert_allclose(w, [-1.0, 0.5, 1.0, -1.0])
+    np.testing.assert_allclose(limits.to_normalized(v[:3], w[:3]), [[-1, -1], [0, 0.5], [1, 1]])
+    assert ActionLimits.from_dict(ActionLimits(0.1, 0.8, 2.0).to_dict()) == ActionLimits(0.1, 0.8, 2.0)
+    with pytest.raises(ValueError):
+        ActionLimits(v_min=0.5, v_max=0.5)
+
+
+def test_integration_is_exact_for_lines_and_arcs():
+    start = np.array([1.0, 2.0, 0.0])
+    np.testing.assert_allclose(integrate_pose(start, 0.5, 0.0, 2.0), [2.0, 2.0, 0.0])
+    half_turn = integrate_pose(start, 0.5, 0.5, math.pi / 0.5)  # radius 1 m semicircle to the left
+    np.testing.assert_allclose(half_turn[:2], [1.0, 4.0], atol=1e-12)
+    assert abs(half_turn[2]) == pytest.approx(math.pi)
+    # many small steps compose to one big one (the closed form has no integration error)
+    pose = start
+    for _ in range(50):
+        pose = integrate_pose(pose, 0.4, -0.7, 0.02)
+    np.testing.assert_allclose(pose, integrate_pose(start, 0.4, -0.7, 1.0), atol=1e-12)
