@@ -1,0 +1,90 @@
+"""Evaluation harness and `iltd3 evaluate`: same runs for every controller, honest counts, clean CLI errors."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from iltd3_nav import evaluation
+from iltd3_nav.evaluation import EvalResult, PolicyController, evaluate, make_controller
+from iltd3_nav.sim.world import world_from_dict
+
+ROOM = {"name": "room", "bounds": [0, 0, 6, 6], "time_limit": 25.0,
+        "boxes": [[3, 3, 1.0, 1.0, 0]],
+        "runs": [{"start": [1, 1, 0], "goal": [5, 5]}, {"start": [5, 1, 3.14], "goal": [1, 5]}]}
+
+
+class Standstill:
+    def reset(self, env):
+        self.resets = getattr(self, "resets", 0) + 1
+
+    def act(self, obs, env):
+        assert obs.shape == (env.num_envs, 38)
+        return np.tile([-1.0, 0.0], (env.num_envs, 1))
+
+
+@pytest.fixture
+def room_file(tmp_path):
+    path = tmp_path / "room.yaml"
+    path.write_text(yaml.safe_dump(ROOM))
+    return path
+
+
+def test_standstill_times_out_on_every_run():
+    controller = Standstill()
+    result = evaluate(controller, world_from_dict(ROOM), episodes=3, beams=90)
+    assert isinstance(result, EvalResult)
+    assert result.summary() == {"success_rate": 0.0, "avg_time_s": None, "avg_reward": pytest.approx(
+        result.avg_reward), "collisions": 0, "timeouts": 3, "episodes": 3}
+    assert [t.run for t in result.trajectories] == [0, 1, 0]  # fixed runs in order, repeating
+    assert all(len(t.poses) == 251 and np.allclose(t.poses[0], t.poses[-1]) for t in result.trajectories)
+
+
+def test_expert_succeeds_and_times_are_reported():
+    result = evaluate(make_controller("expert"), world_from_dict(ROOM), episodes=2, beams=90)
+    assert result.success_rate == 1.0 and result.collisions == 0
+    assert 10.0 < result.avg_time_s < 25.0
+    assert all(t.outcome == "reached" and t.path_length > 5.0 for t in result.trajectories)
+
+
+def test_policy_controller_drives_an_exported_model(tmp_path):
+    export = pytest.importorskip("iltd3_nav.export")
+    path = export.export_random_policy(tmp_path / "random.pt")
+    world = world_from_dict({**ROOM, "time_limit": 2.0})
+    result = evaluate(PolicyController(path), world, episodes=2, beams=360)
+    assert result.episodes == 2 and result.success_rate == 0.0
+    moved = [np.linalg.norm(t.poses[-1, :2] - t.poses[0, :2]) for t in result.trajectories]
+    assert max(moved) > 0.0
+
+
+def test_cli_json_prints_one_object(room_file, capsys):
+    assert evaluation.main(["--baseline", "expert", "--world", str(room_file), "--episodes", "2",
+                            "--beams", "90", "--json"]) == 0
+    out = capsys.readouterr().out.strip()
+    data = json.loads(out)
+    assert set(data) == {"success_rate", "avg_time_s", "avg_reward", "collisions", "timeouts", "episodes"}
+    assert data["episodes"] == 2 and data["success_rate"] == 1.0
+
+
+def test_cli_text_summary_and_noise_flags(room_file, capsys):
+    assert evaluation.main(["--baseline", "dwa", "--world", str(room_file), "--episodes", "1", "--beams", "90",
+                            "--noise", "0.01", "--dropout", "0.1", "--dropout-value", "nan",
+                            "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "success rate" in out and "collisions" in out and "timeouts" in out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--model", "/nonexistent/model.pt"], "model.pt"),
+    (["--baseline", "expert", "--world", "atlantis"], "unknown world"),
+])
+def test_cli_errors_are_messages_not_tracebacks(argv, message, capsys):
+    assert evaluation.main([*argv, "--json"]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_cli_rejects_bad_numbers(capsys):
+    with pytest.raises(SystemExit) as info:
+        evaluation.main(["--baseline", "dwa", "--episodes", "0"])
+    assert info.value.code == 2
