@@ -30,16 +30,20 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def env_steps_per_second(beams: int, steps: int = 200) -> float:
-    """The baseline: one bare VecNavEnv stepping the test world (what the node wraps)."""
+def env_steps_per_second(beams: int, steps: int = 50, repeats: int = 5) -> float:
+    """The baseline: one bare VecNavEnv stepping the test world (what the node wraps); the fastest of
+    ``repeats`` batches, since on a shared machine the slower ones measure the neighbours."""
     from iltd3_nav.sim import VecNavEnv
 
     env = VecNavEnv("test", 1, beams, seed=0, autoreset=False)
     env.reset_envs([0], [0])
-    start = time.perf_counter()
-    for _ in range(steps):
-        env.step_velocities(0.0, 0.0)
-    return steps / (time.perf_counter() - start)
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(steps):
+            env.step_velocities(0.0, 0.0)
+        best = min(best, time.perf_counter() - start)
+    return steps / best
 
 
 def measure(node, executable: str, env: dict, beams: int, speed_up: float,
