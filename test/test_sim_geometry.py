@@ -5,7 +5,13 @@ import math
 import numpy as np
 import pytest
 
-from iltd3_nav.sim.geometry import cast_rays, point_circle_distance, point_segment_distance, points_in_polygons
+from iltd3_nav.sim.geometry import (
+    cast_rays,
+    point_circle_distance,
+    point_segment_distance,
+    points_in_polygons,
+    stack_polygons,
+)
 
 NO_CIRCLES = np.zeros((1, 0, 3))
 
@@ -96,5 +102,8 @@ def test_point_distances():
     np.testing.assert_allclose(point_segment_distance(np.array([[1.0, 0.5], [1.0, 0.5]]), per_env)[:, 0], [1.0, 4.0])
     circles = np.array([[0.0, 0.0, 1.0]])
     np.testing.assert_allclose(point_circle_distance(np.array([[3.0, 0.0], [0.5, 0.0]]), circles)[:, 0], [2.0, -0.5])
-    square = [np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])]
-    assert points_in_polygons(np.array([[0.5, 0.5], [1.5, 0.5]]), square).tolist() == [True, False]
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    triangle = np.array([[3.0, 0.0], [5.0, 0.0], [4.0, 2.0]])
+    points = np.array([[0.5, 0.5], [1.5, 0.5], [4.0, 0.5], [4.0, 1.9], [3.1, 1.5]])
+    assert points_in_polygons(points, *stack_polygons([square, triangle])).tolist() == [True, False, True, True,
+                                                                                          False]

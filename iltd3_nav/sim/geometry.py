@@ -1,10 +1,10 @@
 """Exact 2D geometry, vectorised over envs: ray casting against segments and discs, and clearances.
 
 Ray casting does not test every beam against every primitive (envs x beams x primitives is far too much work
-at 1800 beams). For each (env, primitive) pair it computes the angular span the primitive subtends from the
-lidar, widened by one beam on each side, and tests only the beams inside it with the exact ray-segment or
-ray-circle formula. Work is then proportional to the beams that can actually hit something. The span is only a
-culling step: every reported distance comes from the exact intersection.
+at 1800 beams). For each (env, primitive) pair it computes the exact angular span the primitive subtends from
+the lidar; every beam inside that span hits it, at a distance given in closed form (polar line equation
+t = p / cos(theta - phi) for segments, t = c cos(d) - sqrt(r^2 - c^2 sin^2(d)) for discs). Work is then
+proportional to the beams that actually hit something, and the nearest hit per beam wins.
 
 Lidar convention: a 360 deg scan with ``beams[e]`` beams starting straight behind the robot, beam i at bearing
 ``-pi + i * 2pi / beams[e]`` in the robot frame (the order perception expects, counter-clockwise).
@@ -18,6 +18,8 @@ import numpy as np
 
 TWO_PI = 2.0 * math.pi
 _EPS = 1e-12
+_SPAN_EPS = 1e-9
+"""Beams within this fraction of a beam spacing of a span's edge count as inside (tangent and endpoint hits)."""
 
 
 def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
@@ -46,20 +48,26 @@ def point_circle_distance(points: np.ndarray, circles: np.ndarray) -> np.ndarray
     return np.linalg.norm(p - circles[..., :2], axis=-1) - circles[..., 2]
 
 
-def points_in_polygons(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
-    """Whether each point (..., 2) lies inside any of the polygons (crossing-number test)."""
+def stack_polygons(polygons: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """All polygons' edges stacked (N, 4) and each polygon's first edge index (for ``points_in_polygons``)."""
+    if not polygons:
+        return np.zeros((0, 4)), np.zeros(0, dtype=np.int64)
+    edges = np.concatenate([np.concatenate([q, np.roll(q, -1, axis=0)], axis=1) for q in polygons])
+    return edges, np.cumsum([0] + [len(q) for q in polygons[:-1]])
+
+
+def points_in_polygons(points: np.ndarray, edges: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Whether each point (..., 2) lies inside any polygon (crossing-number test over all edges at once)."""
     p = np.asarray(points, dtype=np.float64)
-    inside = np.zeros(p.shape[:-1], dtype=bool)
+    if not len(edges):
+        return np.zeros(p.shape[:-1], dtype=bool)
     x, y = p[..., 0, None], p[..., 1, None]
-    for poly in polygons:
-        x1, y1 = poly[:, 0], poly[:, 1]
-        x2, y2 = np.roll(x1, -1), np.roll(y1, -1)
-        straddles = (y1 > y) != (y2 > y)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x_cross = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
-        crossings = np.sum(straddles & (x < x_cross), axis=-1)
-        inside |= crossings % 2 == 1
-    return inside
+    x1, y1, x2, y2 = edges.T
+    straddles = (y1 > y) != (y2 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_cross = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
+    crossings = np.add.reduceat((straddles & (x < x_cross)).astype(np.int64), starts, axis=-1)
+    return np.any(crossings % 2 == 1, axis=-1)
 
 
 def _expand_spans(start_index: np.ndarray, counts: np.ndarray, beams: np.ndarray):
@@ -73,11 +81,11 @@ def _expand_spans(start_index: np.ndarray, counts: np.ndarray, beams: np.ndarray
 
 
 def _spans(start_angle: np.ndarray, width: np.ndarray, yaw: np.ndarray, beams: np.ndarray):
-    """First beam index and beam count covering [start, start + width] (world angles) with a one-beam margin."""
+    """First beam index and beam count whose bearing lies in [start, start + width] (world angles)."""
     increment = TWO_PI / beams
     rel = np.mod(start_angle - (yaw - math.pi), TWO_PI) / increment
-    first = np.ceil(rel - 1.0).astype(np.int64)
-    last = np.floor(rel + width / increment + 1.0).astype(np.int64)
+    first = np.ceil(rel - _SPAN_EPS).astype(np.int64)
+    last = np.floor(rel + width / increment + _SPAN_EPS).astype(np.int64)
     return first, np.minimum(last - first + 1, beams)
 
 
@@ -105,29 +113,26 @@ def cast_rays(
     indices, hits = [], []
 
     if len(segments):
-        a = segments[None, :, :2] - origins[:, None, :]  # (E, S, 2) endpoints relative to the lidar
-        b = segments[None, :, 2:] - origins[:, None, :]
-        angle_a = np.arctan2(a[..., 1], a[..., 0])
-        angle_b = np.arctan2(b[..., 1], b[..., 0])
+        near = point_segment_distance(origins, segments) <= max_distance  # (E, S)
+        env, seg = np.nonzero(near)
+        a = segments[seg, :2] - origins[env]  # endpoints relative to the lidar, per (env, segment) item
+        b = segments[seg, 2:] - origins[env]
+        angle_a, angle_b = np.arctan2(a[:, 1], a[:, 0]), np.arctan2(b[:, 1], b[:, 0])
         sweep = np.mod(angle_b - angle_a + math.pi, TWO_PI) - math.pi
-        start = np.where(sweep >= 0.0, angle_a, angle_b)
-        near = point_segment_distance(origins, segments) <= max_distance
-        env = np.broadcast_to(np.arange(n_env)[:, None], near.shape)[near]
-        seg = np.broadcast_to(np.arange(len(segments))[None, :], near.shape)[near]
-        first, counts = _spans(start[near], np.abs(sweep[near]), yaws[env], beams[env])
+        first, counts = _spans(np.where(sweep >= 0.0, angle_a, angle_b), np.abs(sweep), yaws[env], beams[env])
+        # polar form of the segment's line: a beam at bearing theta inside the span meets it at
+        # t = p / cos(theta - phi), p the line's distance from the lidar and phi the bearing of its foot point
+        ab = b - a
+        normal = np.stack([ab[:, 1], -ab[:, 0]], axis=1) / np.maximum(np.hypot(ab[:, 0], ab[:, 1]), _EPS)[:, None]
+        p = np.sum(a * normal, axis=1)
+        normal[p < 0] *= -1.0
+        counts[np.abs(p) <= _EPS] = 0  # the lidar on the line itself: it sees the segment edge-on
         item, beam = _expand_spans(first, counts, beams[env])
-        e, s = env[item], seg[item]
-        theta = yaws[e] - math.pi + beam * (TWO_PI / beams[e])
-        dx, dy = np.cos(theta), np.sin(theta)
-        q = segments[s, :2] - origins[e]
-        sx, sy = segments[s, 2] - segments[s, 0], segments[s, 3] - segments[s, 1]
-        denom = dx * sy - dy * sx
-        safe = np.where(np.abs(denom) > _EPS, denom, 1.0)
-        t = (q[:, 0] * sy - q[:, 1] * sx) / safe
-        u = (q[:, 0] * dy - q[:, 1] * dx) / safe
-        ok = (np.abs(denom) > _EPS) & (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
-        indices.append(offsets[e[ok]] + beam[ok])
-        hits.append(t[ok])
+        base, theta0, inc, phi, dist = np.stack(
+            [offsets[env], yaws[env] - math.pi, TWO_PI / beams[env], np.arctan2(normal[:, 1], normal[:, 0]),
+             np.abs(p)], axis=1)[item].T
+        indices.append(base.astype(np.int64) + beam)
+        hits.append(dist / np.maximum(np.cos(theta0 + beam * inc - phi), _EPS))
 
     inside = np.zeros(n_env, dtype=bool)
     if circles.shape[-2]:
@@ -136,20 +141,18 @@ def cast_rays(
         radius = circles[..., 2]
         inside = np.any(dist <= radius, axis=-1)
         near = (dist > radius) & (dist - radius <= max_distance)
-        env, disc = np.nonzero(near)
-        half = np.arcsin(np.clip(radius[near] / dist[near], 0.0, 1.0))
+        env = np.nonzero(near)[0]
+        c, r = dist[near], radius[near]
+        half = np.arcsin(np.clip(r / c, 0.0, 1.0))
         centre = np.arctan2(rel[..., 1], rel[..., 0])[near]
         first, counts = _spans(centre - half, 2.0 * half, yaws[env], beams[env])
         item, beam = _expand_spans(first, counts, beams[env])
-        e, c = env[item], disc[item]
-        theta = yaws[e] - math.pi + beam * (TWO_PI / beams[e])
-        q = rel[e, c]
-        along = q[:, 0] * np.cos(theta) + q[:, 1] * np.sin(theta)
-        miss2 = np.einsum("nk,nk->n", q, q) - along**2
-        r2 = circles[e, c, 2] ** 2
-        ok = (miss2 <= r2) & (along > 0.0)
-        indices.append(offsets[e[ok]] + beam[ok])
-        hits.append(along[ok] - np.sqrt(np.maximum(r2[ok] - miss2[ok], 0.0)))
+        base, theta0, inc, beta, cc, rr = np.stack(
+            [offsets[env], yaws[env] - math.pi, TWO_PI / beams[env], centre, c, r], axis=1)[item].T
+        delta = theta0 + beam * inc - beta
+        across = cc * np.sin(delta)
+        indices.append(base.astype(np.int64) + beam)
+        hits.append(cc * np.cos(delta) - np.sqrt(np.maximum(rr * rr - across * across, 0.0)))
 
     if indices:
         np.minimum.at(out, np.concatenate(indices), np.concatenate(hits))

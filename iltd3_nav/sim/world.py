@@ -22,7 +22,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from iltd3_nav.sim.geometry import point_circle_distance, point_segment_distance, points_in_polygons
+from iltd3_nav.sim.geometry import (
+    point_circle_distance,
+    point_segment_distance,
+    points_in_polygons,
+    stack_polygons,
+)
 
 WORLDS_DIR = Path(__file__).with_name("worlds")
 WORLD_NAMES = ("train-1", "train-2", "train-3", "test")
@@ -67,6 +72,9 @@ class World:
     clearance: float = 0.45
     source: str = field(default="", compare=False)
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_polygon_edges", stack_polygons(list(self.polygons)))
+
     def static_clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance (m) from points (..., 2) to the nearest static obstacle; negative inside solids."""
         p = np.asarray(points, dtype=np.float64)
@@ -74,7 +82,7 @@ class World:
         if len(self.circles):
             d = np.minimum(d, point_circle_distance(p, self.circles).min(axis=-1))
         if self.polygons:
-            d = np.where(points_in_polygons(p, list(self.polygons)), -d, d)
+            d = np.where(points_in_polygons(p, *self._polygon_edges), -d, d)
         return d
 
     def sample_free(self, rng: np.random.Generator, n: int, clearance: float) -> np.ndarray:
