@@ -71,13 +71,14 @@ def points_in_polygons(points: np.ndarray, edges: np.ndarray, starts: np.ndarray
 
 
 def _expand_spans(start_index: np.ndarray, counts: np.ndarray, beams: np.ndarray):
-    """Flatten per-item beam spans into (item, beam) pairs; beam indices wrap around the scan."""
+    """Flatten per-item beam spans into (item, beam) pairs; beam indices wrap around the scan.
+
+    ``start_index`` lies in [0, beams] and counts <= beams, so one conditional subtraction wraps.
+    """
     counts = np.maximum(counts, 0)
-    total = int(counts.sum())
     item = np.repeat(np.arange(counts.size), counts)
-    first = np.cumsum(counts) - counts
-    beam = (start_index[item] + np.arange(total) - first[item]) % beams[item]
-    return item, beam
+    beam = np.arange(item.size) + np.repeat(start_index - (np.cumsum(counts) - counts), counts)
+    return item, beam - np.where(beam >= beams[item], beams[item], 0)
 
 
 def _spans(start_angle: np.ndarray, width: np.ndarray, yaw: np.ndarray, beams: np.ndarray):
@@ -128,11 +129,10 @@ def cast_rays(
         normal[p < 0] *= -1.0
         counts[np.abs(p) <= _EPS] = 0  # the lidar on the line itself: it sees the segment edge-on
         item, beam = _expand_spans(first, counts, beams[env])
-        base, theta0, inc, phi, dist = np.stack(
-            [offsets[env], yaws[env] - math.pi, TWO_PI / beams[env], np.arctan2(normal[:, 1], normal[:, 0]),
-             np.abs(p)], axis=1)[item].T
-        indices.append(base.astype(np.int64) + beam)
-        hits.append(dist / np.maximum(np.cos(theta0 + beam * inc - phi), _EPS))
+        start, inc, dist = np.stack([yaws[env] - math.pi - np.arctan2(normal[:, 1], normal[:, 0]),
+                                     TWO_PI / beams[env], np.abs(p)], axis=1)[item].T  # bearings relative to phi
+        indices.append(offsets[env][item] + beam)
+        hits.append(dist / np.maximum(np.cos(start + beam * inc), _EPS))
 
     inside = np.zeros(n_env, dtype=bool)
     if circles.shape[-2]:
@@ -147,11 +147,10 @@ def cast_rays(
         centre = np.arctan2(rel[..., 1], rel[..., 0])[near]
         first, counts = _spans(centre - half, 2.0 * half, yaws[env], beams[env])
         item, beam = _expand_spans(first, counts, beams[env])
-        base, theta0, inc, beta, cc, rr = np.stack(
-            [offsets[env], yaws[env] - math.pi, TWO_PI / beams[env], centre, c, r], axis=1)[item].T
-        delta = theta0 + beam * inc - beta
+        start, inc, cc, rr = np.stack([yaws[env] - math.pi - centre, TWO_PI / beams[env], c, r], axis=1)[item].T
+        delta = start + beam * inc
         across = cc * np.sin(delta)
-        indices.append(base.astype(np.int64) + beam)
+        indices.append(offsets[env][item] + beam)
         hits.append(cc * np.cos(delta) - np.sqrt(np.maximum(rr * rr - across * across, 0.0)))
 
     if indices:
