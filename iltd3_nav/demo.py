@@ -60,8 +60,8 @@ def parse_args(argv: list[str]) -> Options:
                         "(default 4; the navigator follows /clock)")
     parser.add_argument("--model", type=Path, default=None, help="exported policy (default: the shipped "
                         "models/iltd3.pt)")
-    parser.add_argument("--out", type=Path, default=Path("demo"), help="output folder for the PNG, results.json "
-                        "and node logs (default ./demo)")
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder for the PNG, "
+                        "results.json and node logs (default ./out/demo)")
     parser.add_argument("--beams", type=int, default=1800, help="simulated lidar beams (default 1800, the paper's)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the demo's nodes "
                         "(default: $ROS_DOMAIN_ID, else 42)")
