@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import rclpy
 import torch
-from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from geometry_msgs.msg import PoseStamped, Quaternion, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
@@ -109,15 +109,14 @@ def default_model_path() -> Path:
     return installed if installed.exists() or not SOURCE_MODEL.exists() else SOURCE_MODEL
 
 
-def load_policy(path: Path) -> tuple[NavigationPolicy, ActionLimits]:
+def load_policy(path: Path) -> NavigationPolicy:
     """Load and probe the model: a file that loads but cannot act on a plain scan is refused at start."""
     try:
         policy = NavigationPolicy.load(path)
-        limits = ActionLimits.from_dict(policy.metadata["action_limits"])
-        beams = 360
-        for step in range(PROBE_STEPS):
+        beams, period = 360, float(policy.metadata["control_period"])
+        for step in range(PROBE_STEPS):  # one decision per control period, as on the robot
             v, w = policy.act(np.full(beams, 2.0), -math.pi, 2 * math.pi / beams, 0.1, 10.0,
-                              pose=(0.0, 0.0, 0.0), goal=(1.0, 0.0), stamp=step * policy.period)
+                              pose=(0.0, 0.0, 0.0), goal=(1.0, 0.0), stamp=step * period)
         policy.reset()
     except ModelError as error:
         raise StartupError(f"cannot start: {one_line(str(error))}") from None
@@ -125,8 +124,8 @@ def load_policy(path: Path) -> tuple[NavigationPolicy, ActionLimits]:
         raise StartupError(f"cannot start: {path}: model is unusable: {one_line(f'{type(error).__name__}: {error}')}"
                            ) from None
     if not (math.isfinite(v) and math.isfinite(w)):
-        raise StartupError(f"cannot start: model {path} returns non-finite commands")
-    return policy, limits
+        raise StartupError(f"cannot start: {path}: model returns non-finite commands")
+    return policy
 
 
 def one_line(message: str) -> str:
@@ -138,7 +137,7 @@ def one_line(message: str) -> str:
     return f"{lines[0]} ... {cause}"
 
 
-def yaw_of(q) -> float:
+def yaw_of(q: Quaternion) -> float:
     """Yaw (rad) of a geometry_msgs/Quaternion."""
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
@@ -162,20 +161,20 @@ class NavigatorNode(Node):
         for name, choices in CHOICES.items():
             if get(name) not in choices:
                 raise StartupError(f"cannot start: parameter {name}={get(name)!r}, expected one of {choices}")
-        self.scan_options = dict(yaw_offset=float(get("lidar_yaw_offset")),
-                                 zero_means=get("zero_range_means"), above_max_means=get("above_max_range_means"))
-        self.odom_frame, self.trust_goal_frame = get("odom_frame"), bool(get("trust_goal_frame"))
-        self.stamped, self.cmd_frame = bool(get("cmd_vel_stamped")), get("cmd_vel_frame_id")
+        self.scan_options = dict(yaw_offset=get("lidar_yaw_offset"), zero_means=get("zero_range_means"),
+                                 above_max_means=get("above_max_range_means"))
+        self.odom_frame, self.trust_goal_frame = get("odom_frame"), get("trust_goal_frame")
+        self.stamped, self.cmd_frame = get("cmd_vel_stamped"), get("cmd_vel_frame_id")
 
         path = Path(get("model_path")).expanduser() if get("model_path") else default_model_path()
-        self.policy, model_limits = load_policy(path)
+        self.policy = load_policy(path)
         try:
-            limits = clamp_limits(model_limits, float(get("max_linear_velocity")), float(get("max_angular_velocity")))
+            model_limits = ActionLimits.from_dict(self.policy.metadata["action_limits"])  # the shared contract
+            limits = clamp_limits(model_limits, get("max_linear_velocity"), get("max_angular_velocity"))
             config = SafetyConfig(
-                limits=limits, stale_timeout=float(get("stale_timeout")), goal_tolerance=float(get("goal_tolerance")),
-                stop_distance=float(get("stop_distance")), stop_half_width=float(get("stop_half_width")),
-                max_linear_accel=float(get("max_linear_acceleration")),
-                max_angular_accel=float(get("max_angular_acceleration")))
+                limits=limits, stale_timeout=get("stale_timeout"), goal_tolerance=get("goal_tolerance"),
+                stop_distance=get("stop_distance"), stop_half_width=get("stop_half_width"),
+                max_linear_accel=get("max_linear_acceleration"), max_angular_accel=get("max_angular_acceleration"))
         except ValueError as error:
             raise StartupError(f"cannot start: {error}") from None
         for name, asked, used in (("max_linear_velocity", get("max_linear_velocity"), limits.v_max),
@@ -199,7 +198,7 @@ class NavigatorNode(Node):
             self.create_timer(float(self.policy.metadata["control_period"]), self.on_control_timer)
 
         if math.isfinite(get("goal_x")) and math.isfinite(get("goal_y")):
-            self.start_goal(float(get("goal_x")), float(get("goal_y")))
+            self.start_goal(get("goal_x"), get("goal_y"))
         self.get_logger().info(
             f"model {path} ({self.policy.metadata.get('algorithm', '?')}); limits v in [{limits.v_min:g}, "
             f"{limits.v_max:g}] m/s, |w| <= {limits.w_max:g} rad/s; deciding per {get('control_mode')}")
