@@ -55,7 +55,10 @@ def executable(name: str) -> list[str]:
 
 @pytest.fixture
 def launch(ros_env: dict[str, str]) -> Iterator:
-    """Start processes (``launch([cmd...])``) with this test's ROS env; all are stopped (SIGINT, then kill) after."""
+    """Start processes (``launch([cmd...])``) with this test's ROS env; all are stopped (SIGTERM, then kill) after.
+
+    SIGTERM rather than SIGINT: children of a backgrounded job (``make test &``) ignore SIGINT.
+    """
     procs: list[subprocess.Popen] = []
 
     def start(cmd: list[str], **kwargs) -> subprocess.Popen:
@@ -68,7 +71,7 @@ def launch(ros_env: dict[str, str]) -> Iterator:
     yield start
     for proc in procs:
         if proc.poll() is None:
-            proc.send_signal(2)
+            proc.terminate()
     deadline = time.monotonic() + 5.0
     for proc in procs:
         try:
