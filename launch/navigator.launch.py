@@ -4,7 +4,7 @@ Starts the navigator with a parameters file (default: the package's config/navig
 stamped commands, limits and the model path are parameters in that file; copy it for your robot.
 """
 
-from launch import LaunchDescription  # noqa: I001 (ruff reads the launch/ folder as first-party)
+from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
