@@ -236,7 +236,7 @@ class VecNavEnv:
 
     @property
     def lidar_ground_truth(self) -> np.ndarray:
-        """Sector minima (m) of the current noise-free-of-latency scan, per env (E, sectors)."""
+        """Sector minima (m) of each env's latest scan (E, sectors): its noise and dropouts, but no latency."""
         return self._sectors
 
     # ------------------------------------------------------------------ reset
