@@ -174,3 +174,18 @@ def test_nav_env_accepts_an_explicit_run():
     env = NavEnv("test", beams=90)
     _, info = env.reset(options={"run": 3})
     np.testing.assert_allclose(info["pose"], env.vec.world.runs[3].start)
+
+
+def test_predicted_loop_positions_match_the_simulation():
+    world = world_from_dict({"bounds": [0, 0, 10, 10], "moving": [
+        {"radius": 0.2, "speed": 0.4, "waypoints": [[2, 2], [8, 2], [8, 8]], "phase": 0.1},
+        {"radius": 0.3, "speed": 0.3, "waypoints": [[2, 8], [5, 8]], "phase": 0.5}]})
+    env = VecNavEnv(world, 2, beams=32, seed=0, autoreset=False)
+    env.reset(options={"runs": [Run((5.0, 5.0, 0.0), (6.0, 6.0)), Run((1.0, 5.0, 0.0), (1.0, 1.0))]})
+    predicted = env.predict_obstacles(np.array([0.0, 1.5, 4.0]))
+    np.testing.assert_allclose(predicted[:, 0], env.obstacle_positions)
+    for step in range(40):
+        env.step(np.tile([-1.0, 0.0], (2, 1)))
+        if step == 14:
+            np.testing.assert_allclose(env.obstacle_positions, predicted[:, 1], atol=1e-9)
+    np.testing.assert_allclose(env.obstacle_positions, predicted[:, 2], atol=1e-9)
