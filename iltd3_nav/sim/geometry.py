@@ -26,17 +26,21 @@ def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarr
     """Distance from points (..., 2) to segments as (..., S).
 
     ``segments`` is (S, 4) shared by all points, or (E, S, 4) per leading index of ``points`` (E, ..., 2).
+    Written per coordinate: numpy reductions over a length-2 axis are several times slower.
     """
     p = np.asarray(points, dtype=np.float64)
     seg = np.asarray(segments, dtype=np.float64)
     if seg.ndim == 3:
         seg = seg.reshape(seg.shape[0], *([1] * (p.ndim - 2)), *seg.shape[1:])
-    p = p[..., None, :]
-    a, ab = seg[..., :2], seg[..., 2:] - seg[..., :2]
-    length2 = np.maximum(np.sum(ab * ab, axis=-1), _EPS)
-    t = np.clip(np.sum((p - a) * ab, axis=-1) / length2, 0.0, 1.0)
-    d = p - a - t[..., None] * ab
-    return np.sqrt(np.sum(d * d, axis=-1))
+    px, py = p[..., 0, None], p[..., 1, None]
+    ax, ay = seg[..., 0], seg[..., 1]
+    abx, aby = seg[..., 2] - ax, seg[..., 3] - ay
+    length2 = np.maximum(abx * abx + aby * aby, _EPS)
+    dx, dy = px - ax, py - ay
+    t = np.clip((dx * abx + dy * aby) / length2, 0.0, 1.0)
+    dx -= t * abx
+    dy -= t * aby
+    return np.sqrt(dx * dx + dy * dy)
 
 
 def point_circle_distance(points: np.ndarray, circles: np.ndarray) -> np.ndarray:
