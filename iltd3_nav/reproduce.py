@@ -160,7 +160,7 @@ def main(argv: list[str]) -> int:
     from iltd3_nav.sim.render import save_png
     from iltd3_nav.sim.world import load_world
 
-    started = time.monotonic()
+    started, revision = time.monotonic(), git_revision()  # the code that runs, not what HEAD is at the end
     run = RunConfig(episodes=args.episodes, num_envs=args.num_envs, demo_steps=args.demo_steps,
                     dagger_rounds=args.dagger_rounds, max_minutes=args.max_minutes)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -191,7 +191,7 @@ def main(argv: list[str]) -> int:
     settings = {"command": "iltd3 reproduce " + shlex.join(argv), "seeds": args.seeds, "episodes": args.episodes,
                 "demo_steps": args.demo_steps, "dagger_rounds": args.dagger_rounds, "num_envs": args.num_envs,
                 "max_minutes_per_run": args.max_minutes, "eval_episodes": args.eval_episodes, "beams": args.beams,
-                "wall_clock_s": round(time.monotonic() - started, 1), "git_revision": git_revision(),
+                "wall_clock_s": round(time.monotonic() - started, 1), "git_revision": revision,
                 "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, 1 torch thread",
                 "finished_at": datetime.now(UTC).isoformat(timespec="seconds")}
     (args.out / "table2.json").write_text(json.dumps({"settings": settings, "rows": rows}, indent=2))
