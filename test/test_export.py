@@ -2,6 +2,7 @@
 
 import json
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -90,3 +91,34 @@ def test_metadata_is_plain_json_inside_the_archive(tmp_path):
         name = next(n for n in archive.namelist() if n.endswith("extra/metadata.json"))
         meta = json.loads(archive.read(name))
     assert meta["proposers"] == ["il_actor", "actor"] and meta["selection"] == "highest Q1"
+
+
+SHIPPED = Path(__file__).resolve().parents[1] / "models" / "iltd3.pt"
+SHIPPED_RUNS = (24, 29)
+"""Test-world runs the shipped policy reached alone (360 beams, seed 0) when it was committed; the 50-run
+figure is the README's (``iltd3 evaluate --model models/iltd3.pt``)."""
+
+
+def test_shipped_model_is_a_trained_il_td3_policy():
+    policy = NavigationPolicy.load(SHIPPED)
+    meta = policy.metadata
+    assert meta["algorithm"] == "il-td3" and "untrained" not in meta
+    assert meta["train_worlds"] == ["train-1", "train-2", "train-3"] and meta["history"] == 4
+    assert meta["training"]["episodes"] > 0
+
+
+@pytest.mark.slow
+def test_shipped_model_reaches_goals_on_a_few_test_runs():
+    from iltd3_nav.evaluation import PolicyController
+    from iltd3_nav.sim.env import VecNavEnv
+
+    controller = PolicyController(SHIPPED)
+    outcomes = []
+    for run in SHIPPED_RUNS:
+        env = VecNavEnv("test", 1, 360, 0, autoreset=False, time_limit=40.0)
+        obs, _ = env.reset(options={"runs": [run]})
+        controller.reset(env)
+        while env.outcome[0] == "":
+            obs, *_ = env.step(controller.act(obs, env))
+        outcomes.append(env.outcome[0])
+    assert "reached" in outcomes, outcomes
