@@ -24,7 +24,6 @@ setup(
     maintainer_email="iltd3-nav@example.com",
     description="Mapless lidar navigation with an IL-TD3 policy for ROS 2 Jazzy.",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             "iltd3 = iltd3_nav.cli:main",

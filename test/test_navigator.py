@@ -89,7 +89,6 @@ def test_launch_file_builds_a_launch_description():
     compile(source, str(path), "exec")
     try:
         import launch_ros  # noqa: F401  (only a real ROS 2 install has it)
-
         from launch import LaunchDescription
     except ImportError:
         tree = ast.parse(source)
