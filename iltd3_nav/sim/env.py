@@ -107,6 +107,18 @@ class _Loops:
             self.cum[i, : len(closed)] = np.concatenate([[0.0], np.cumsum(seg)])
             self.length[i] = max(seg.sum(), 1e-9)
 
+    def clear_of(self, world: World, radii: np.ndarray, spacing: float = 0.005) -> np.ndarray:
+        """Per loop: whether a disc of its radius stays clear of the static map all along it.
+
+        Checked on points ``spacing`` apart with that much extra margin, so a True is safe everywhere.
+        """
+        clear = np.zeros(self.length.size, dtype=bool)
+        for m in range(self.length.size):
+            s = np.arange(0.0, self.length[m], spacing)[None]
+            points = self.position(np.repeat(s[..., None], self.length.size, axis=-1))[0, :, m]
+            clear[m] = bool(np.all(world.static_clearance(points) >= radii[m] + spacing))
+        return clear
+
     def position(self, s: np.ndarray) -> np.ndarray:
         """Point at arc length s (E, M) along each loop -> (E, M, 2)."""
         s = np.mod(s, self.length)
@@ -169,6 +181,7 @@ class VecNavEnv:
         self.obstacle_radii = np.array([o.radius for o in self.world.moving], dtype=np.float64)
         self._base_speed = np.array([o.speed for o in self.world.moving], dtype=np.float64)
         self._is_walker = np.array([o.area is not None for o in self.world.moving], dtype=bool)
+        self._static_check = self._is_walker | ~self._loops.clear_of(self.world, self.obstacle_radii)
         self._areas = np.array([o.area or self.world.bounds for o in self.world.moving]).reshape(m, 4)
         fastest = self.robot.limits.v_max * _interval_max(self.randomization.velocity_scale) + (
             self._base_speed.max(initial=0.0) * _interval_max(self.randomization.obstacle_speed_scale))
@@ -436,15 +449,20 @@ class VecNavEnv:
         arc = self._arc + self._direction * step
         proposal = np.where(walker[..., None], walk, self._loops.position(arc))
         r = self.obstacle_radii
-        blocked = self.world.static_clearance(proposal) < r
+        blocked = np.zeros(proposal.shape[:2], dtype=bool)
+        if self._static_check.any():  # loops already verified clear of the static map need no check
+            check = self._static_check
+            blocked[:, check] = self.world.static_clearance(proposal[:, check]) < r[check]
         area = self._areas[None]
         blocked |= walker & ((proposal[..., 0] < area[..., 0] + r) | (proposal[..., 1] < area[..., 1] + r)
                              | (proposal[..., 0] > area[..., 2] - r) | (proposal[..., 1] > area[..., 3] - r))
         both = r[:, None] + r[None, :]
         for others in (self.obstacle_positions, proposal):
-            gap = np.linalg.norm(proposal[:, :, None, :] - others[:, None, :, :], axis=-1) - both
-            gap[:, np.arange(r.size), np.arange(r.size)] = np.inf
-            blocked |= np.any(gap < 0.0, axis=-1)
+            dx = proposal[:, :, None, 0] - others[:, None, :, 0]
+            dy = proposal[:, :, None, 1] - others[:, None, :, 1]
+            overlap = dx * dx + dy * dy < both * both
+            overlap[:, np.arange(r.size), np.arange(r.size)] = False
+            blocked |= np.any(overlap, axis=-1)
         new = np.where(blocked[..., None], self.obstacle_positions, proposal)
         self.obstacle_velocities = (new - self.obstacle_positions) / h
         self.obstacle_positions = new
