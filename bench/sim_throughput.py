@@ -6,7 +6,8 @@ Our figure is env-steps/s (num_envs x vector steps per second) with random actio
 abstracted through perception each step. IR-SIM (PyPI ``ir-sim``, an optional bench-only dependency: not in
 requirements.txt) runs one robot with a 360 deg lidar of the same beam count and range in a 12 m x 12 m world
 with the same number of obstacles (the test world's static boxes/discs, its moving discs, and its walls as
-line strings). Both run in this process, one after the other, so the ratio compares like with like.
+line strings). Both run in this process; IR-SIM is measured before and after our rates at each beam count and
+its better figure is used, so a load swing on a shared machine cannot flatter the ratio.
 """
 
 from __future__ import annotations
@@ -102,12 +103,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     print(f"{'beams':>6} {'envs':>5} {'ours env-steps/s':>17} {'IR-SIM steps/s':>15} {'ratio':>8}")
     for beams in args.beams:
-        theirs = None if args.no_irsim else irsim(beams, args.seconds)
-        for num_envs in args.envs:
-            mine = ours(num_envs, beams, args.seconds)
-            ratio = f"{mine / theirs:7.0f}x" if theirs else "     n/a"
+        before = None if args.no_irsim else irsim(beams, args.seconds)
+        mine = {num_envs: ours(num_envs, beams, args.seconds) for num_envs in args.envs}
+        after = None if before is None else irsim(beams, args.seconds)
+        # the machine is shared: IR-SIM is measured before and after ours and its better rate is used
+        theirs = None if before is None else max(before, after)
+        for num_envs, rate_ in mine.items():
+            ratio = f"{rate_ / theirs:7.0f}x" if theirs else "     n/a"
             their_text = f"{theirs:15.1f}" if theirs else f"{'absent':>15}"
-            print(f"{beams:>6} {num_envs:>5} {mine:17.0f} {their_text} {ratio}", flush=True)
+            print(f"{beams:>6} {num_envs:>5} {rate_:17.0f} {their_text} {ratio}", flush=True)
     if not args.no_irsim and theirs is None:
         print("IR-SIM is not installed (pip install ir-sim==2.12.0 into the venv to compare)")
     return 0
