@@ -57,7 +57,7 @@ class RunConfig:
     """Rounds in which the clone drives and the expert labels (0: plain behaviour cloning)."""
     checkpoint_every: int = 100
     max_minutes: float = 0.0
-    """Stop (with a checkpoint) after this much wall-clock; 0 = no limit."""
+    """Stop the actor-critic phase (with a checkpoint) after this much wall-clock per invocation; 0 = no limit."""
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -228,13 +228,14 @@ class Trainer:
     # ------------------------------------------------------------------ phases
     def train(self) -> Path:
         start = time.monotonic() - self.counters["wall_s"]
-        # The cap is per invocation, so a capped run continues when resumed.
-        self._deadline = time.monotonic() + self.run.max_minutes * 60 if self.run.max_minutes > 0 else float("inf")
         if self.agent.algorithm in ("il", "il-td3") and not self.counters["il_done"]:
             self.il_actor = train_il(self.run, self.agent, self.out, self.progress)
             self.counters["il_done"] = True
             self.counters["wall_s"] = time.monotonic() - start
             self.checkpoint()
+        # The cap bounds this invocation's actor-critic phase (IL is bounded by --demo-steps), so IL-TD3 always
+        # gets its RL time and a capped run continues when resumed.
+        self._deadline = time.monotonic() + self.run.max_minutes * 60 if self.run.max_minutes > 0 else float("inf")
         if self.agent.algorithm != "il":
             if self.learner is None:
                 self._make_learner()
@@ -351,7 +352,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="il / il-td3: DAgger rounds after the expert's (clone drives, expert labels; 0: plain BC)")
     parser.add_argument("--checkpoint-every", type=int, default=run.checkpoint_every, help="episodes")
     parser.add_argument("--max-minutes", type=float, default=run.max_minutes,
-                        help="stop with a checkpoint after this wall-clock (0: no limit)")
+                        help="stop the actor-critic phase with a checkpoint after this wall-clock per "
+                             "invocation (0: no limit; the IL phase is bounded by --demo-steps)")
     parser.add_argument("--no-progress", dest="progress", action="store_false", help="no tqdm bars")
     parser.add_argument("--no-tensorboard", dest="tensorboard", action="store_false", help="CSV logs only")
     hyper = parser.add_argument_group("hyper-parameters (paper Table 1 and TD3 defaults)")
