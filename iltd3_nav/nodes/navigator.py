@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,14 +26,12 @@ from geometry_msgs.msg import PoseStamped, Quaternion, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
-from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Empty, String
 
+from iltd3_nav.nodes.common import Param, StartupError, check_cli, run_node
 from iltd3_nav.runtime import ModelError, NavigationPolicy
 from iltd3_nav.safety import (
     Decision,
@@ -53,13 +49,6 @@ SOURCE_MODEL = Path(__file__).resolve().parents[2] / "models" / "iltd3.pt"
 WATCHDOG_PERIOD = 0.05  # s; the stale-input stop goes out at most this late after the timeout
 STATUS_PERIOD = 0.5  # s; status heartbeat besides the immediate message on every state change
 PROBE_STEPS = 3  # start-up calls: prove the model runs, and let TorchScript optimise before the first scan
-
-
-@dataclass(frozen=True)
-class Param:
-    name: str
-    default: str | bool | float
-    help: str
 
 
 PARAMETERS = (
@@ -92,10 +81,6 @@ CHOICES = {
     "above_max_range_means": ("no_return", "invalid"),
     "control_mode": ("scan", "period"),
 }
-
-
-class StartupError(Exception):
-    """A configuration or model problem: the node logs this one line and exits."""
 
 
 def default_model_path() -> Path:
@@ -312,51 +297,22 @@ class NavigatorNode(Node):
         self.cmd_pub.wait_for_all_acked(Duration(seconds=0.5))  # do not exit before the stop is delivered
 
 
-def usage() -> str:
-    width = max(len(p.name) for p in PARAMETERS)
-    lines = [
-        "usage: ros2 run iltd3_nav navigator [--ros-args -p NAME:=VALUE ... | --params-file navigator.yaml]",
-        "",
-        "Drives a differential-drive robot to a goal with the exported IL-TD3 policy (mapless, 2D lidar).",
-        "Goals: /goal_pose (PoseStamped in the odometry frame) or goal_x/goal_y; cancel: /navigator/cancel",
-        "(std_msgs/Empty) or a goal with an empty frame_id. Status: /navigator/status (JSON).",
-        "",
-        "parameters:",
-    ]
-    lines += [f"  {p.name:<{width}}  {p.help} (default {p.default!r})" for p in PARAMETERS]
-    return "\n".join(lines)
+SUMMARY = """Drives a differential-drive robot to a goal with the exported IL-TD3 policy (mapless, 2D lidar).
+Goals: /goal_pose (PoseStamped in the odometry frame) or goal_x/goal_y; cancel: /navigator/cancel
+(std_msgs/Empty) or a goal with an empty frame_id. Status: /navigator/status (JSON)."""
+
+
+def stop_robot(node: NavigatorNode) -> None:
+    if rclpy.ok():
+        node.stop()
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
-    extra = remove_ros_args(argv)[1:]
-    if any(a in ("-h", "--help") for a in extra):
-        print(usage())
-        return 0
-    if extra:
-        print(f"navigator: unexpected arguments {extra} (parameters go after --ros-args)\n\n{usage()}",
-              file=sys.stderr)
-        return 2
+    if (status := check_cli(argv, NODE_NAME, SUMMARY, PARAMETERS)) is not None:
+        return status
     torch.set_num_threads(1)  # a small network per scan: threads cost more than they give, and starve the DDS
-    # Our own signal handling: SIGINT and SIGTERM end the spin with the context intact, so a last zero goes out.
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        node = NavigatorNode()
-    except StartupError as error:
-        rclpy.logging.get_logger(NODE_NAME).fatal(str(error))
-        rclpy.try_shutdown()
-        return 1
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if rclpy.ok():
-            node.stop()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(argv, NODE_NAME, NavigatorNode, stop=stop_robot)
 
 
 if __name__ == "__main__":

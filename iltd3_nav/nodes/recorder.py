@@ -28,14 +28,12 @@ import sys
 import time
 from functools import partial
 
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.utilities import remove_ros_args
 
 from iltd3_nav.bagio import BagError, BagWriter, TopicInfo, qos_profile
+from iltd3_nav.nodes.common import StartupError, check_cli, run_node
 
 DEFAULT_TOPICS = ["/scan", "/odom", "/cmd_vel", "/goal_pose", "/episode"]
 SUBSCRIPTION_DEPTH = 1000
@@ -144,32 +142,19 @@ class Recorder(Node):
                                f"in {len(self.writer.files)} file(s)")
 
 
+def make_recorder() -> Recorder:
+    try:
+        return Recorder()
+    except BagError as err:
+        raise StartupError(str(err)) from err
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
-    extra = remove_ros_args(argv)[1:]
-    if any(a in ("-h", "--help") for a in extra):
-        print("usage: ros2 run iltd3_nav recorder [--ros-args -p NAME:=VALUE ...]\n\n" + __doc__)
-        return 0
-    if extra:
-        print(f"recorder: unexpected arguments {extra} (parameters go after --ros-args)", file=sys.stderr)
-        return 2
-    rclpy.init(args=argv)
-    try:
-        node = Recorder()
-    except BagError as err:
-        print(f"recorder: {err}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 1
-    try:
-        while rclpy.ok() and node.error is None:
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.close()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 1 if node.error else 0
+    if (status := check_cli(argv, "recorder", __doc__)) is not None:
+        return status
+    return run_node(argv, "recorder", make_recorder, keep_going=lambda node: node.error is None,
+                    stop=Recorder.close, status=lambda node: 1 if node.error else 0)
 
 
 if __name__ == "__main__":

@@ -28,30 +28,25 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import sys
 import time
 from array import array
-from dataclasses import dataclass
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, Quaternion, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
-from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from iltd3_nav.nodes.common import Param, StartupError, check_cli, run_node
 from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
 from iltd3_nav.sim.robot import RobotConfig
 from iltd3_nav.sim.world import Run, WorldError, load_world
@@ -59,13 +54,6 @@ from iltd3_nav.sim.world import Run, WorldError, load_world
 NODE_NAME = "sim"
 ON_DONE = ("hold", "next")
 GOAL_RESEND_DELAY = 1.0  # s of wall time; see on_goal_matched
-
-
-@dataclass(frozen=True)
-class Param:
-    name: str
-    default: str | bool | int | float | None
-    help: str
 
 
 PARAMETERS = (
@@ -92,10 +80,6 @@ PARAMETERS = (
     Param("laser_frame", "laser", "frame of the scans (the lidar sits at the robot's centre)"),
 )
 CHOICES = {"on_done": ON_DONE, "dropout_value": tuple(DROPOUT_CODES)}
-
-
-class StartupError(Exception):
-    """A bad parameter or world: the node logs this one line and exits."""
 
 
 def quaternion(yaw: float) -> Quaternion:
@@ -388,42 +372,16 @@ class SimNode(Node):
         publisher.publish(String(data=json.dumps(data, separators=(",", ":"))))
 
 
-def usage() -> str:
-    width = max(len(p.name) for p in PARAMETERS)
-    lines = [
-        "usage: ros2 run iltd3_nav sim [--ros-args -p NAME:=VALUE ...]",
-        "",
-        "The built-in 2D simulator as a ROS 2 robot: /scan, /odom, /clock out, /cmd_vel in; episodes from a",
-        "world's fixed runs or given start/goal; outcomes on /sim/outcome; /sim/reset starts another episode.",
-        "",
-        "parameters:",
-    ]
-    lines += [f"  {p.name:<{width}}  {p.help} (default {p.default!r})" for p in PARAMETERS]
-    return "\n".join(lines)
+SUMMARY = """The built-in 2D simulator as a ROS 2 robot: /scan, /odom, /clock out, /cmd_vel in; episodes from a
+world's fixed runs or given start/goal; outcomes on /sim/outcome; /sim/reset starts another episode."""
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
-    extra = remove_ros_args(argv)[1:]
-    if any(a in ("-h", "--help") for a in extra):
-        print(usage())
-        return 0
-    if extra:
-        print(f"sim: unexpected arguments {extra} (parameters go after --ros-args)\n\n{usage()}", file=sys.stderr)
-        return 2
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        node = SimNode()
-    except StartupError as error:
-        rclpy.logging.get_logger(NODE_NAME).fatal(str(error))
-        rclpy.try_shutdown()
-        return 1
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    if (status := check_cli(argv, NODE_NAME, SUMMARY, PARAMETERS)) is not None:
+        return status
+    return run_node(argv, NODE_NAME, SimNode)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

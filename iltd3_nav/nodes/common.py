@@ -1,0 +1,93 @@
+"""What every iltd3_nav node shares: its parameter table, ``--help``, and a start-spin-stop that never hangs.
+
+Each node declares its parameters once as a ``PARAMETERS`` table of ``Param``; the same table declares them,
+prints ``--help`` and is checked against ``config/*.yaml`` in the tests.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
+
+SPIN_TIMEOUT = 0.1
+"""s of wall time the executor waits at most, so SIGINT/SIGTERM are seen even with a paused /clock."""
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: str | bool | int | float | list | None
+    help: str
+
+
+class StartupError(Exception):
+    """A bad parameter, model or world: the node logs this one line and exits with status 1."""
+
+
+def usage(executable: str, summary: str, params: Sequence[Param] = ()) -> str:
+    lines = [f"usage: ros2 run iltd3_nav {executable} [--ros-args -p NAME:=VALUE ... | --params-file FILE]",
+             "", summary]
+    if params:
+        width = max(len(p.name) for p in params)
+        lines += ["", "parameters:"]
+        lines += [f"  {p.name:<{width}}  {p.help} (default {p.default!r})" for p in params]
+    return "\n".join(lines)
+
+
+def check_cli(argv: list[str], executable: str, summary: str, params: Sequence[Param] = ()) -> int | None:
+    """Handle ``--help`` and stray arguments before ROS starts: an exit status, or None to go on."""
+    extra = remove_ros_args(argv)[1:]
+    if any(a in ("-h", "--help") for a in extra):
+        print(usage(executable, summary, params))
+        return 0
+    if extra:
+        print(f"{executable}: unexpected arguments {extra} (parameters go after --ros-args)\n\n"
+              f"{usage(executable, summary, params)}", file=sys.stderr)
+        return 2
+    return None
+
+
+def run_node(
+    argv: list[str],
+    name: str,
+    make_node: Callable[[], Node],
+    *,
+    keep_going: Callable[[Node], bool] = lambda node: True,
+    stop: Callable[[Node], None] = lambda node: None,
+    status: Callable[[Node], int] = lambda node: 0,
+) -> int:
+    """Init rclpy, build the node, spin until SIGINT/SIGTERM (or ``keep_going`` turns false), clean up.
+
+    Our own signal handling: both signals end the spin with the ROS context still valid, so ``stop`` can
+    still publish (the navigator's last zero command) before shutdown. A ``StartupError`` from ``make_node``
+    is logged as one fatal line, status 1; otherwise the exit status is ``status(node)``.
+    """
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = make_node()
+    except StartupError as error:
+        rclpy.logging.get_logger(name).fatal(str(error))
+        rclpy.try_shutdown()
+        return 1
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while rclpy.ok() and keep_going(node):
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        stop(node)
+        executor.shutdown(timeout_sec=0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return status(node)
