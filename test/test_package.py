@@ -60,8 +60,11 @@ def test_ament_index_carries_the_share_files() -> None:
 
 def test_core_imports_without_rclpy() -> None:
     """The ROS-free core must not pull in rclpy (nodes are thin adapters)."""
+    core = ["perception", "sim", "models", "agents", "training", "export", "runtime", "evaluation", "reproduce",
+            "safety", "dataset", "bagio", "cli"]
     code = (
-        "import sys, iltd3_nav.perception, iltd3_nav.cli\n"
+        "import importlib, sys\n"
+        f"for name in {core!r}: importlib.import_module('iltd3_nav.' + name)\n"
         "assert 'rclpy' not in sys.modules, 'rclpy imported by the core'\n"
     )
     subprocess.run([os.sys.executable, "-c", code], check=True, cwd=REPO, timeout=60)
