@@ -219,17 +219,15 @@ def normalize_observation(
     spec: ObservationSpec,
 ) -> np.ndarray:
     """Network input of shape ``(..., spec.size)`` (float32) from sector minima (m) and goal features."""
-    sectors = np.asarray(sector_ranges, dtype=np.float64)
-    if sectors.shape[-1] != spec.sectors:
-        raise ValueError(f"expected {spec.sectors} sectors, got {sectors.shape[-1]}")
-    batch = sectors.shape[:-1]
-    distance = np.clip(np.asarray(goal_distance, dtype=np.float64) / spec.goal_distance_scale, 0.0, 1.0)
-    angle = np.asarray(wrap_angle(goal_angle), dtype=np.float64) / math.pi
-    return np.concatenate(
-        [
-            np.clip(sectors / spec.max_range, 0.0, 1.0),
-            np.broadcast_to(distance, batch)[..., None],
-            np.broadcast_to(angle, batch)[..., None],
-        ],
-        axis=-1,
-    ).astype(np.float32)
+    sectors = np.asarray(sector_ranges)
+    count = spec.sectors
+    if sectors.shape[-1] != count:
+        raise ValueError(f"expected {count} sectors, got {sectors.shape[-1]}")
+    # Filled in place: this runs once per decision on the robot, where allocations dominate its cost.
+    out = np.empty((*sectors.shape[:-1], spec.size), dtype=np.float32)
+    ranges = out[..., :count]
+    np.multiply(sectors, 1.0 / spec.max_range, out=ranges, casting="same_kind")
+    np.clip(ranges, 0.0, 1.0, out=ranges)
+    out[..., count] = np.clip(np.divide(goal_distance, spec.goal_distance_scale), 0.0, 1.0)
+    out[..., count + 1] = np.divide(wrap_angle(goal_angle), math.pi)
+    return out
