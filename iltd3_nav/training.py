@@ -55,6 +55,9 @@ class RunConfig:
     """DART noise on the expert's executed actions while recording (labels stay clean)."""
     dagger_rounds: int = 2
     """Rounds in which the clone drives and the expert labels (0: plain behaviour cloning)."""
+    bags: tuple[str, ...] = ()
+    """Recorded demonstrations (rosbag2 MCAP/sqlite3, ROS 1, or an ``iltd3 dataset`` .npz): IL clones these
+    instead of the simulator's expert, with no DAgger rounds (nobody can label the clone's own states)."""
     checkpoint_every: int = 100
     max_minutes: float = 0.0
     """Stop the actor-critic phase (with a checkpoint) after this much wall-clock per invocation; 0 = no limit."""
@@ -62,6 +65,7 @@ class RunConfig:
     def to_dict(self) -> dict:
         data = asdict(self)
         data["worlds"] = list(self.worlds)
+        data["bags"] = list(self.bags)
         return data
 
     @classmethod
@@ -69,6 +73,7 @@ class RunConfig:
         known = {f.name for f in fields(cls)}
         values = {k: v for k, v in data.items() if k in known}
         values["worlds"] = tuple(values.get("worlds", TRAIN_WORLDS))
+        values["bags"] = tuple(values.get("bags", ()))
         return cls(**values)
 
 
@@ -135,13 +140,29 @@ def env_metadata(run: RunConfig) -> dict:
             "control_period": CONTROL_PERIOD, "train_worlds": list(run.worlds), "randomized": run.randomize}
 
 
+def bag_demonstrations(bags: tuple[str, ...], progress: bool) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(state, action) pairs from recorded drives, sampled at the control period the runtime uses."""
+    from iltd3_nav.dataset import ExtractOptions, load_dataset
+
+    options = None if len(bags) == 1 and bags[0].endswith(".npz") else ExtractOptions(period=CONTROL_PERIOD)
+    dataset = load_dataset(list(bags), options, progress=progress)
+    episodes = len(np.unique(dataset.episode_ids))
+    return dataset.obs, dataset.actions, {"round": 0, "driver": "bags", "bags": list(bags),
+                                          "pairs": len(dataset.obs), "episodes": episodes}
+
+
 def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> Actor:
-    """Clone the expert on every training world: round 0 the expert drives (with DART noise), then
-    ``dagger_rounds`` rounds in which the clone drives and the expert labels; each round refits on all data.
+    """Clone the demonstrations. From ``run.bags`` when given; else on every training world: round 0 the expert
+    drives (with DART noise), then ``dagger_rounds`` rounds in which the clone drives and the expert labels;
+    each round refits on all data.
     Writes bc.csv (epoch losses per round) and demonstrations.json (pairs, expert/clone outcomes per round)."""
     states, actions, rounds, losses = [], [], [], []
     actor: Actor | None = None
-    for round_ in range(1 + run.dagger_rounds):
+    if run.bags:
+        s, a, summary = bag_demonstrations(run.bags, progress)
+        actor, bag_losses = train_bc(s, a, agent, seed=run.seed, progress=progress)
+        rounds, losses = [summary], [(0, epoch, loss) for epoch, loss in enumerate(bag_losses)]
+    for round_ in range(0 if run.bags else 1 + run.dagger_rounds):
         outcomes: list[str] = []
         for k, world in enumerate(run.worlds):
             seed = run.seed * 1000 + 100 * round_ + k
@@ -350,6 +371,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="il / il-td3: DART noise on the expert's executed actions while recording")
     parser.add_argument("--dagger-rounds", type=int, default=run.dagger_rounds,
                         help="il / il-td3: DAgger rounds after the expert's (clone drives, expert labels; 0: plain BC)")
+    parser.add_argument("--bags", nargs="+", default=[], metavar="BAG",
+                        help="IL from recorded demonstrations (bag folders/files or an `iltd3 dataset` .npz) "
+                             "instead of the simulator's expert; see `iltd3 dataset --help`")
     parser.add_argument("--checkpoint-every", type=int, default=run.checkpoint_every, help="episodes")
     parser.add_argument("--max-minutes", type=float, default=run.max_minutes,
                         help="stop the actor-critic phase with a checkpoint after this wall-clock per "
@@ -395,7 +419,7 @@ def main(argv: list[str]) -> int:
             run = RunConfig(algorithm=args.algo, episodes=args.episodes, seed=args.seed, num_envs=args.num_envs,
                             beams=args.beams, randomize=args.randomize, switch_every=args.switch_every,
                             demo_steps=args.demo_steps, execute_noise=args.execute_noise,
-                            dagger_rounds=args.dagger_rounds,
+                            dagger_rounds=args.dagger_rounds, bags=tuple(map(str, args.bags)),
                             checkpoint_every=args.checkpoint_every, max_minutes=args.max_minutes)
             out.mkdir(parents=True, exist_ok=True)
             (out / "config.json").write_text(json.dumps({"run": run.to_dict(), "agent": agent.to_dict()},

@@ -2,6 +2,7 @@
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -59,6 +60,35 @@ def test_other_algorithms_train_and_export(tmp_path, algorithm):
     model = tmp_path / f"{algorithm}.pt"
     assert export_main([str(run), "-o", str(model)]) == 0
     assert NavigationPolicy.load(model).metadata["algorithm"] == algorithm
+
+
+BAG_TOY = ["--bc-epochs", "3", "--hidden", "16", "16", "--no-progress", "--no-tensorboard"]
+SHIPPED_BAG = Path(__file__).resolve().parents[1] / "bags" / "train-1-expert"
+
+
+def il_from_bags(tmp_path: Path, bag: Path) -> tuple[dict, NavigationPolicy]:
+    run = tmp_path / "run"
+    assert train_main(["--algo", "il", "--bags", str(bag), "--out", str(run), *BAG_TOY]) == 0
+    assert export_main([str(run), "-o", str(tmp_path / "il.pt")]) == 0
+    return json.loads((run / "demonstrations.json").read_text()), NavigationPolicy.load(tmp_path / "il.pt")
+
+
+def test_il_trains_from_the_shipped_demonstration_bag(tmp_path):
+    demos, policy = il_from_bags(tmp_path, SHIPPED_BAG)
+    assert [r["driver"] for r in demos["rounds"]] == ["bags"], "no expert rounds when cloning bags"
+    assert demos["pairs"] > 500 and demos["rounds"][0]["episodes"] == 6
+    assert policy.metadata["algorithm"] == "il"
+    v, w = policy.act(np.full(360, 3.0), -np.pi, 2 * np.pi / 360, 0.12, 10.0, pose=(0, 0, 0), goal=(2, 0), stamp=0)
+    assert np.isfinite([v, w]).all()
+
+
+def test_il_trains_from_a_real_teleop_drive(tmp_path, shared_data):
+    """The Neato keyboard-teleop bag (rosbag2 sqlite3, hindsight goal) trains IL and exports a loadable policy."""
+    demos, policy = il_from_bags(tmp_path, shared_data / "real-bags/neato-lds-teleop/test-bag")
+    assert policy.metadata["train_worlds"] is not None
+    assert demos["pairs"] > 100 and demos["rounds"][0]["episodes"] >= 1
+    losses = [float(line.split(",")[2]) for line in (tmp_path / "run/bc.csv").read_text().splitlines()[1:]]
+    assert losses[-1] < losses[0]
 
 
 def test_user_mistakes_get_messages_not_tracebacks(tmp_path, capsys):
