@@ -226,11 +226,12 @@ class Trainer:
         })
 
     @classmethod
-    def resume(cls, out: Path, *, episodes: int | None, progress: bool, tensorboard: bool) -> Trainer:
+    def resume(cls, out: Path, *, episodes: int | None, progress: bool, tensorboard: bool,
+               max_minutes: float | None = None) -> Trainer:
         ckpt = load_checkpoint(out / CHECKPOINT_NAME)
         run = RunConfig.from_dict(ckpt["run"])
-        if episodes is not None:
-            run = RunConfig.from_dict({**run.to_dict(), "episodes": episodes})
+        overrides = {"episodes": episodes, "max_minutes": max_minutes}
+        run = RunConfig.from_dict({**run.to_dict(), **{k: v for k, v in overrides.items() if v is not None}})
         trainer = cls(run, AgentConfig.from_dict(ckpt["agent_config"]), out, progress=progress,
                       tensorboard=tensorboard)
         trainer.counters.update(ckpt["progress"])
@@ -408,7 +409,7 @@ def main(argv: list[str]) -> int:
                 print(f"iltd3 train: --resume: {out / CHECKPOINT_NAME} does not exist", file=sys.stderr)
                 return 2
             trainer = Trainer.resume(out, episodes=args.episodes, progress=args.progress,
-                                     tensorboard=args.tensorboard)
+                                     tensorboard=args.tensorboard, max_minutes=args.max_minutes or None)
         else:
             if (out / CHECKPOINT_NAME).exists():
                 print(f"iltd3 train: {out} already holds a run; use --resume or another --out", file=sys.stderr)
