@@ -82,6 +82,17 @@ def test_il_trains_from_the_shipped_demonstration_bag(tmp_path):
     assert np.isfinite([v, w]).all()
 
 
+def test_il_td3_clones_bags_then_trains_td3_in_the_simulator(tmp_path):
+    run = tmp_path / "run"
+    assert train_main(["--algo", "il-td3", "--bags", str(SHIPPED_BAG), "--episodes", "2", "--out", str(run),
+                       *TOY]) == 0
+    demos = json.loads((run / "demonstrations.json").read_text())
+    assert [r["driver"] for r in demos["rounds"]] == ["bags"], "bags replace the expert and its DAgger rounds"
+    assert len(rows(run)) >= 2  # the TD3 phase ran episodes in the simulator after cloning the bag
+    assert export_main([str(run), "-o", str(tmp_path / "m.pt")]) == 0
+    assert NavigationPolicy.load(tmp_path / "m.pt").metadata["algorithm"] == "il-td3"
+
+
 def test_il_trains_from_a_real_teleop_drive(tmp_path, shared_data):
     """The Neato keyboard-teleop bag (rosbag2 sqlite3, hindsight goal) trains IL and exports a loadable policy."""
     demos, policy = il_from_bags(tmp_path, shared_data / "real-bags/neato-lds-teleop/test-bag")
