@@ -146,6 +146,11 @@ def bag_demonstrations(bags: tuple[str, ...], progress: bool) -> tuple[np.ndarra
 
     options = None if len(bags) == 1 and bags[0].endswith(".npz") else ExtractOptions(period=CONTROL_PERIOD)
     dataset = load_dataset(list(bags), options, progress=progress)
+    expected = env_metadata(RunConfig())
+    for key in ("observation", "action_limits"):  # the exported model states these: they must be the data's
+        if dataset.metadata.get(key, expected[key]) != expected[key]:
+            raise ValueError(f"{', '.join(bags)}: dataset {key} {dataset.metadata[key]} differ from the "
+                             f"simulator's {expected[key]} used for training; extract with the defaults")
     episodes = len(np.unique(dataset.episode_ids))
     return dataset.obs, dataset.actions, {"round": 0, "driver": "bags", "bags": list(bags),
                                           "pairs": len(dataset.obs), "episodes": episodes}
