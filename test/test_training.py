@@ -93,6 +93,15 @@ def test_il_td3_clones_bags_then_trains_td3_in_the_simulator(tmp_path):
     assert NavigationPolicy.load(tmp_path / "m.pt").metadata["algorithm"] == "il-td3"
 
 
+def test_bags_normalised_with_other_limits_are_refused(tmp_path, capsys):
+    from iltd3_nav.dataset import main as dataset_main
+
+    assert dataset_main([str(SHIPPED_BAG), "-o", str(tmp_path / "slow.npz"), "--v-max", "0.22"]) == 0
+    assert train_main(["--algo", "il", "--bags", str(tmp_path / "slow.npz"), "--out", str(tmp_path / "run"),
+                       *BAG_TOY]) == 1
+    assert "action_limits" in capsys.readouterr().err
+
+
 def test_il_trains_from_a_real_teleop_drive(tmp_path, shared_data):
     """The Neato keyboard-teleop bag (rosbag2 sqlite3, hindsight goal) trains IL and exports a loadable policy."""
     demos, policy = il_from_bags(tmp_path, shared_data / "real-bags/neato-lds-teleop/test-bag")
