@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -30,6 +31,34 @@ class Param:
 
 class StartupError(Exception):
     """A bad parameter, model or world: the node logs this one line and exits with status 1."""
+
+
+def read_parameters(
+    node: Node,
+    params: Sequence[Param],
+    choices: Mapping[str, Sequence] | None = None,
+    prepare: Callable[[Param, object], object] = lambda p, value: value,
+) -> dict[str, object]:
+    """Declare ``params`` and read them back in their default's type; raises ``StartupError`` (one line).
+
+    Declared with dynamic typing so a wrong type reaches this check instead of a traceback; integers pass for
+    floats (``speed_up:=4``). ``prepare`` lets a node convert or validate a value first (parameters whose
+    default is None are left to it entirely).
+    """
+    for p in params:
+        node.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.help, dynamic_typing=True))
+    values = {}
+    for p in params:
+        value = prepare(p, node.get_parameter(p.name).value)
+        if isinstance(p.default, float) and isinstance(value, int | float) and not isinstance(value, bool):
+            value = float(value)
+        elif p.default is not None and type(value) is not type(p.default):
+            raise StartupError(f"cannot start: parameter {p.name}={value!r} must be a {type(p.default).__name__}")
+        values[p.name] = value
+    for name, allowed in (choices or {}).items():
+        if values[name] not in allowed:
+            raise StartupError(f"cannot start: parameter {name}={values[name]!r}, expected one of {allowed}")
+    return values
 
 
 def usage(executable: str, summary: str, params: Sequence[Param] = ()) -> str:

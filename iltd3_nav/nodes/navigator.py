@@ -24,14 +24,13 @@ import rclpy
 import torch
 from geometry_msgs.msg import PoseStamped, Quaternion, Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Empty, String
 
-from iltd3_nav.nodes.common import Param, StartupError, check_cli, run_node
+from iltd3_nav.nodes.common import Param, StartupError, check_cli, read_parameters, run_node
 from iltd3_nav.runtime import ModelError, NavigationPolicy
 from iltd3_nav.safety import (
     Decision,
@@ -139,13 +138,8 @@ class NavigatorNode(Node):
             raise
 
     def _setup(self) -> None:
-        for p in PARAMETERS:  # dynamic typing: a wrong type reaches our one-line check, not a traceback
-            self.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.help, dynamic_typing=True))
-        values = {p.name: self._typed(p) for p in PARAMETERS}
+        values = read_parameters(self, PARAMETERS, CHOICES)
         get = values.__getitem__
-        for name, choices in CHOICES.items():
-            if get(name) not in choices:
-                raise StartupError(f"cannot start: parameter {name}={get(name)!r}, expected one of {choices}")
         self.scan_options = dict(yaw_offset=get("lidar_yaw_offset"), zero_means=get("zero_range_means"),
                                  above_max_means=get("above_max_range_means"))
         self.odom_frame, self.trust_goal_frame = get("odom_frame"), get("trust_goal_frame")
@@ -188,15 +182,6 @@ class NavigatorNode(Node):
             f"model {path} ({self.policy.metadata.get('algorithm', '?')}); limits v in [{limits.v_min:g}, "
             f"{limits.v_max:g}] m/s, |w| <= {limits.w_max:g} rad/s; deciding per {get('control_mode')}")
         self.publish_status()
-
-    def _typed(self, p: Param) -> str | bool | float:
-        """The parameter's value in the default's type (integers pass for floats: ``goal_x:=2``)."""
-        value = self.get_parameter(p.name).value
-        if isinstance(p.default, float) and isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value)
-        if type(value) is not type(p.default):
-            raise StartupError(f"cannot start: parameter {p.name}={value!r} must be a {type(p.default).__name__}")
-        return value
 
     # --- inputs -------------------------------------------------------------------------------------
     def now(self) -> float:

@@ -36,7 +36,6 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, Quaternion, Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
@@ -46,7 +45,7 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from iltd3_nav.nodes.common import Param, StartupError, check_cli, run_node
+from iltd3_nav.nodes.common import Param, StartupError, check_cli, read_parameters, run_node
 from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
 from iltd3_nav.sim.robot import RobotConfig
 from iltd3_nav.sim.world import Run, WorldError, load_world
@@ -128,12 +127,7 @@ class SimNode(Node):
 
     # --- set-up -------------------------------------------------------------------------------------
     def _setup(self) -> None:
-        for p in PARAMETERS:  # dynamic typing: a wrong type reaches our one-line check, not a traceback
-            self.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.help, dynamic_typing=True))
-        get = {p.name: self._typed(p) for p in PARAMETERS}.__getitem__
-        for name, choices in CHOICES.items():
-            if get(name) not in choices:
-                raise StartupError(f"cannot start: parameter {name}={get(name)!r}, expected one of {choices}")
+        get = read_parameters(self, PARAMETERS, CHOICES, prepare=self._prepare).__getitem__
         for name in ("scan_rate", "speed_up"):
             if not (math.isfinite(get(name)) and get(name) > 0.0):
                 raise StartupError(f"cannot start: parameter {name} must be > 0, got {get(name)}")
@@ -187,9 +181,9 @@ class SimNode(Node):
             f"world {self.world.name!r} ({self.world.source}), {get('beams')} beams at {get('scan_rate'):g} Hz "
             f"simulated, speed-up {get('speed_up'):g}; commands on /cmd_vel ({'TwistStamped' if stamped else 'Twist'})")
 
-    def _typed(self, p: Param):
-        """The parameter's value in the default's type (integers pass for floats: ``speed_up:=4``)."""
-        value = self.get_parameter(p.name).value
+    @staticmethod
+    def _prepare(p: Param, value):
+        """Node-specific reading before the common type check: dropout codes, and start/goal lists."""
         if p.name == "dropout_value" and isinstance(value, float):  # ROS reads -p dropout_value:=nan as a float
             value = next((code for code, number in DROPOUT_CODES.items()
                           if number == value or (math.isnan(number) and math.isnan(value))), str(value))
@@ -198,10 +192,6 @@ class SimNode(Node):
                     isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
                 return None if value is None else [float(v) for v in value]
             raise StartupError(f"cannot start: parameter {p.name}={value!r} must be a list of numbers")
-        if isinstance(p.default, float) and isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value)
-        if type(value) is not type(p.default):
-            raise StartupError(f"cannot start: parameter {p.name}={value!r} must be a {type(p.default).__name__}")
         return value
 
     @staticmethod
