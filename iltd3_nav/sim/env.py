@@ -36,6 +36,8 @@ MAX_SUBSTEP_MOTION = 0.02
 
 OUTCOMES = ("", "reached", "collision", "timeout")
 DROPOUT_CODES = {"inf": np.inf, "zero": 0.0, "nan": np.nan}
+_BOUND_MARGIN = 1e-9
+"""Slack (m) taken off clearance lower bounds per substep, far above their floating-point error."""
 RANDOM_WALK_TURN = 0.8
 """Heading diffusion (rad / sqrt(s)) of random-walking obstacles."""
 
@@ -119,11 +121,11 @@ class _Loops:
             clear[m] = bool(np.all(world.static_clearance(points) >= radii[m] + spacing))
         return clear
 
-    def position(self, s: np.ndarray) -> np.ndarray:
-        """Point at arc length s (E, M) along each loop -> (E, M, 2)."""
-        s = np.mod(s, self.length)
-        m = np.arange(self.length.size)
-        idx = np.clip(np.sum(self.cum[None] <= s[..., None], axis=-1) - 1, 0, self.cum.shape[1] - 2)
+    def position(self, s: np.ndarray, loops: np.ndarray | None = None) -> np.ndarray:
+        """Point at arc length s (E, M) along each loop -> (E, M, 2); or s (E, L) along ``loops`` (L,) only."""
+        m = np.arange(self.length.size) if loops is None else loops
+        s = np.mod(s, self.length[m])
+        idx = np.clip(np.sum(self.cum[m] <= s[..., None], axis=-1) - 1, 0, self.cum.shape[1] - 2)
         s0, s1 = self.cum[m, idx], self.cum[m, idx + 1]
         frac = np.clip((s - s0) / np.maximum(s1 - s0, 1e-9), 0.0, 1.0)[..., None]
         return self.points[m, idx] * (1.0 - frac) + self.points[m, idx + 1] * frac
@@ -181,6 +183,7 @@ class VecNavEnv:
         self.obstacle_radii = np.array([o.radius for o in self.world.moving], dtype=np.float64)
         self._base_speed = np.array([o.speed for o in self.world.moving], dtype=np.float64)
         self._is_walker = np.array([o.area is not None for o in self.world.moving], dtype=bool)
+        self._walkers, self._loop_discs = np.flatnonzero(self._is_walker), np.flatnonzero(~self._is_walker)
         self._static_check = self._is_walker | ~self._loops.clear_of(self.world, self.obstacle_radii)
         self._areas = np.array([o.area or self.world.bounds for o in self.world.moving]).reshape(m, 4)
         fastest = self.robot.limits.v_max * _interval_max(self.randomization.velocity_scale) + (
@@ -207,6 +210,8 @@ class VecNavEnv:
         self.obstacle_positions = np.zeros((n, m, 2))
         self.obstacle_velocities = np.zeros((n, m, 2))
         self._arc = np.zeros((n, m))
+        self._static_bound = np.full((n, m), -np.inf)
+        self._clear_bound = np.full(n, -np.inf)
         self._direction = np.ones((n, m))
         self._heading = np.zeros((n, m))
         self._speed = np.zeros((n, m))
@@ -273,6 +278,8 @@ class VecNavEnv:
         for i, run in zip(ids, episodes, strict=True):
             self._place(int(i), run)
         self.twist[ids] = 0.0
+        self._clear_bound[ids] = -np.inf
+        self._static_bound[ids] = -np.inf
         self.outcome[ids] = ""
         self.steps[ids] = 0
         self.episode_return[ids] = 0.0
@@ -394,12 +401,19 @@ class VecNavEnv:
         return obs, reward.astype(np.float32), terminated, truncated, info
 
     def _advance(self, v: np.ndarray, w: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Integrate robot and obstacles over one control period in substeps; first event per env wins."""
+        """Integrate robot and obstacles over one control period in substeps; first event per env wins.
+
+        Conservative advancement: ``_clear_bound`` is a lower bound on each env's clearance. A substep moves
+        the robot by at most |v| h and every disc by at most its speed h, so the bound shrinks by that much;
+        only envs whose bound could reach zero get their exact clearance computed (a contact is still found
+        at the same substep, the others cannot touch anything).
+        """
         h = self.dt / self.substeps
         lim = self.robot
         reached = np.zeros(self.num_envs, dtype=bool)
         collided = np.zeros(self.num_envs, dtype=bool)
         moving = active.copy()
+        disc_motion = self._speed.max(axis=1, initial=0.0) * h
         for _ in range(self.substeps):
             self._move_obstacles(h)
             twist = self.twist
@@ -411,10 +425,14 @@ class VecNavEnv:
             new_pose = integrate_pose(self.pose, twist[:, 0], twist[:, 1], h)
             new_odom = integrate_pose(self.odom_pose, twist[:, 0] * self._odom_error[:, 0],
                                       twist[:, 1] * self._odom_error[:, 1], h)
-            self.path_length[moving] += np.abs(twist[moving, 0]) * h
+            robot_motion = np.abs(twist[:, 0]) * h
+            self.path_length[moving] += robot_motion[moving]
             self.pose[moving] = new_pose[moving]
             self.odom_pose[moving] = new_odom[moving]
-            hit = moving & (self.clearance() < 0.0)
+            self._clear_bound -= np.where(moving, robot_motion, 0.0) + disc_motion + _BOUND_MARGIN
+            check = np.flatnonzero(moving & (self._clear_bound <= 0.0))
+            self._clear_bound[check] = self._clearance(check)
+            hit = moving & (self._clear_bound < 0.0)
             goal = moving & ~hit & (np.hypot(*(self.pose[:, :2] - self.goal).T) <= self.world.goal_tolerance)
             collided |= hit
             reached |= goal
@@ -425,13 +443,17 @@ class VecNavEnv:
 
     def clearance(self, positions: np.ndarray | None = None) -> np.ndarray:
         """Gap (m) between each env's robot disc (at ``positions`` (E, 2), default the pose) and anything."""
-        p = self.pose[:, :2] if positions is None else positions
+        return self._clearance(np.arange(self.num_envs), positions)
+
+    def _clearance(self, ids: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
+        """``clearance`` of envs ``ids`` only (positions (len(ids), 2), default their poses)."""
+        p = self.pose[ids, :2] if positions is None else positions
         gap = self.world.static_clearance(p)
         if self.obstacle_radii.size:
-            moving = np.concatenate([self.obstacle_positions, np.broadcast_to(
-                self.obstacle_radii[None, :, None], (self.num_envs, self.obstacle_radii.size, 1))], axis=-1)
+            moving = np.concatenate([self.obstacle_positions[ids], np.broadcast_to(
+                self.obstacle_radii[None, :, None], (len(ids), self.obstacle_radii.size, 1))], axis=-1)
             gap = np.minimum(gap, point_circle_distance(p, moving).min(axis=-1))
-        return gap - self.radius
+        return gap - self.radius[ids]
 
     def _move_obstacles(self, h: float) -> None:
         """One substep of the moving discs; a disc whose next position is blocked waits and turns around.
@@ -444,15 +466,23 @@ class VecNavEnv:
         walker = self._is_walker[None, :]
         self._heading += RANDOM_WALK_TURN * math.sqrt(h) * self._rng.standard_normal(self._heading.shape)
         step = self._speed * h
-        walk = self.obstacle_positions + step[..., None] * np.stack(
-            [np.cos(self._heading), np.sin(self._heading)], axis=-1)
         arc = self._arc + self._direction * step
-        proposal = np.where(walker[..., None], walk, self._loops.position(arc))
+        proposal = np.empty_like(self.obstacle_positions)
+        walkers, loops = self._walkers, self._loop_discs
+        heading = self._heading[:, walkers]
+        proposal[:, walkers] = self.obstacle_positions[:, walkers] + step[:, walkers, None] * np.stack(
+            [np.cos(heading), np.sin(heading)], axis=-1)
+        proposal[:, loops] = self._loops.position(arc[:, loops], loops)
         r = self.obstacle_radii
         blocked = np.zeros(proposal.shape[:2], dtype=bool)
-        if self._static_check.any():  # loops already verified clear of the static map need no check
-            check = self._static_check
-            blocked[:, check] = self.world.static_clearance(proposal[:, check]) < r[check]
+        # loops verified clear of the static map need no check; the others only where a disc's lower bound on
+        # its static clearance (less this substep's motion) could fall below its radius
+        bound = self._static_bound - step - _BOUND_MARGIN
+        check = self._static_check & (bound < r)
+        if check.any():
+            exact = self.world.static_clearance(proposal[check])
+            blocked[check] = exact < r[np.nonzero(check)[1]]
+            bound[check] = exact
         area = self._areas[None]
         blocked |= walker & ((proposal[..., 0] < area[..., 0] + r) | (proposal[..., 1] < area[..., 1] + r)
                              | (proposal[..., 0] > area[..., 2] - r) | (proposal[..., 1] > area[..., 3] - r))
@@ -464,6 +494,7 @@ class VecNavEnv:
             overlap[:, np.arange(r.size), np.arange(r.size)] = False
             blocked |= np.any(overlap, axis=-1)
         new = np.where(blocked[..., None], self.obstacle_positions, proposal)
+        self._static_bound = np.where(blocked, self._static_bound, bound)
         self.obstacle_velocities = (new - self.obstacle_positions) / h
         self.obstacle_positions = new
         self._arc = np.where(blocked, self._arc, arc)
@@ -490,9 +521,11 @@ class VecNavEnv:
                                   self.world.segments, circles, self.range_max)
         ranges = self._corrupt(dist, offsets, ids)
         self._store_ranges(ids, ranges, offsets)
-        for beams in np.unique(self.beams[ids]):
+        counts = np.unique(self.beams[ids])
+        for beams in counts:
             group = ids[self.beams[ids] == beams]
-            scans = np.stack([self.scan(i) for i in group])
+            # one beam count: ``ranges`` already is the (ids, beams) block, in ids' order
+            scans = ranges.reshape(len(ids), -1) if len(counts) == 1 else np.stack([self.scan(i) for i in group])
             self._sectors[group] = abstract_scan(scans, self.angle_min, 2.0 * math.pi / beams, self.range_min,
                                                  self.range_max, sectors=self.spec.sectors,
                                                  max_range=self.spec.max_range)
@@ -509,21 +542,26 @@ class VecNavEnv:
         """Exact distances -> raw driver ranges: noise, +inf beyond range_max, -inf too close, dropouts."""
         counts = np.diff(offsets)
         ranges = dist.copy()
-        noise = np.repeat(self._noise[ids], counts)
-        if np.any(noise > 0.0):
-            ranges += noise * self._rng.standard_normal(ranges.size)
+        if np.any(self._noise[ids] > 0.0):
+            ranges += np.repeat(self._noise[ids], counts) * self._rng.standard_normal(ranges.size)
         ranges = np.where(np.isfinite(dist), np.maximum(ranges, 0.0), dist)
         ranges[dist < self.range_min] = -np.inf
         ranges[ranges > self.range_max] = np.inf
-        rate = np.repeat(self._dropout[ids], counts)
-        if np.any(rate > 0.0):
-            drop = self._rng.random(ranges.size) < rate
+        if np.any(self._dropout[ids] > 0.0):
+            drop = self._rng.random(ranges.size) < np.repeat(self._dropout[ids], counts)
             ranges[drop] = np.repeat(self._dropout_value[ids], counts)[drop]
         return ranges.astype(np.float32)
 
     def _store_ranges(self, ids: np.ndarray, ranges: np.ndarray, offsets: np.ndarray) -> None:
         if len(ids) == self.num_envs:
             self._ranges, self._offsets = ranges, offsets
+            return
+        beams = self.beams[0]
+        if np.array_equal(self._offsets, np.arange(self.num_envs + 1) * beams) and np.all(self.beams[ids] == beams):
+            # every scan keeps its length: overwrite the reset envs' rows of a copy (earlier scans stay intact)
+            rows = self._ranges.reshape(self.num_envs, beams).copy()
+            rows[ids] = ranges.reshape(len(ids), beams)
+            self._ranges = rows.reshape(-1)
             return
         parts = [self.scan(i) for i in range(self.num_envs)]
         for k, i in enumerate(ids):

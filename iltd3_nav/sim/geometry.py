@@ -75,14 +75,19 @@ def points_in_polygons(points: np.ndarray, edges: np.ndarray, starts: np.ndarray
 
 
 def _expand_spans(start_index: np.ndarray, counts: np.ndarray, beams: np.ndarray):
-    """Flatten per-item beam spans into (item, beam) pairs; beam indices wrap around the scan.
+    """Flatten per-item beam spans into one beam index per (item, beam) pair; indices wrap around the scan.
 
-    ``start_index`` lies in [0, beams] and counts <= beams, so one conditional subtraction wraps.
+    Returns the counts (negative ones clipped to 0: ``np.repeat(x, counts)`` spreads per-item values over
+    the pairs, cheaper than gathering), the beam indices, and each pair's beam count (a scalar when all
+    items share one, which spares the large repeats). ``start_index`` lies in [0, beams] and
+    counts <= beams, so one conditional subtraction wraps.
     """
     counts = np.maximum(counts, 0)
-    item = np.repeat(np.arange(counts.size), counts)
-    beam = np.arange(item.size) + np.repeat(start_index - (np.cumsum(counts) - counts), counts)
-    return item, beam - np.where(beam >= beams[item], beams[item], 0)
+    beam = np.arange(counts.sum())
+    beam += np.repeat(start_index - (np.cumsum(counts) - counts), counts)
+    n = beams[0] if beams.size and np.all(beams == beams[0]) else np.repeat(beams, counts)
+    np.subtract(beam, n, out=beam, where=beam >= n)
+    return counts, beam, n
 
 
 def _spans(start_angle: np.ndarray, width: np.ndarray, yaw: np.ndarray, beams: np.ndarray):
@@ -115,7 +120,6 @@ def cast_rays(
     n_env = origins.shape[0]
     offsets = np.concatenate([[0], np.cumsum(beams)])
     out = np.full(int(offsets[-1]), np.inf)
-    indices, hits = [], []
 
     if len(segments):
         near = point_segment_distance(origins, segments) <= max_distance  # (E, S)
@@ -132,11 +136,15 @@ def cast_rays(
         p = np.sum(a * normal, axis=1)
         normal[p < 0] *= -1.0
         counts[np.abs(p) <= _EPS] = 0  # the lidar on the line itself: it sees the segment edge-on
-        item, beam = _expand_spans(first, counts, beams[env])
-        start, inc, dist = np.stack([yaws[env] - math.pi - np.arctan2(normal[:, 1], normal[:, 0]),
-                                     TWO_PI / beams[env], np.abs(p)], axis=1)[item].T  # bearings relative to phi
-        indices.append(offsets[env][item] + beam)
-        hits.append(dist / np.maximum(np.cos(start + beam * inc), _EPS))
+        counts, beam, n = _expand_spans(first, counts, beams[env])
+        # pair arrays are large: computed in place, each op in the same order as t = |p| / cos(start + i inc)
+        bearing = beam * (TWO_PI / n)
+        bearing += np.repeat(yaws[env] - math.pi - np.arctan2(normal[:, 1], normal[:, 0]), counts)  # rel. to phi
+        np.cos(bearing, out=bearing)
+        np.maximum(bearing, _EPS, out=bearing)
+        hit = np.repeat(np.abs(p), counts)
+        hit /= bearing
+        np.minimum.at(out, np.repeat(offsets[env], counts) + beam, hit)  # nearest hit per beam wins
 
     inside = np.zeros(n_env, dtype=bool)
     if circles.shape[-2]:
@@ -150,15 +158,24 @@ def cast_rays(
         half = np.arcsin(np.clip(r / c, 0.0, 1.0))
         centre = np.arctan2(rel[..., 1], rel[..., 0])[near]
         first, counts = _spans(centre - half, 2.0 * half, yaws[env], beams[env])
-        item, beam = _expand_spans(first, counts, beams[env])
-        start, inc, cc, rr = np.stack([yaws[env] - math.pi - centre, TWO_PI / beams[env], c, r], axis=1)[item].T
-        delta = start + beam * inc
-        across = cc * np.sin(delta)
-        indices.append(offsets[env][item] + beam)
-        hits.append(cc * np.cos(delta) - np.sqrt(np.maximum(rr * rr - across * across, 0.0)))
+        counts, beam, n = _expand_spans(first, counts, beams[env])
+        # in place, same op order as t = c cos(d) - sqrt(max(r^2 - (c sin(d))^2, 0))
+        delta = beam * (TWO_PI / n)
+        delta += np.repeat(yaws[env] - math.pi - centre, counts)
+        cc = np.repeat(c, counts)
+        across = np.sin(delta)
+        across *= cc
+        across *= across
+        root = np.repeat(r, counts)
+        root *= root
+        root -= across
+        np.maximum(root, 0.0, out=root)
+        np.sqrt(root, out=root)
+        hit = np.cos(delta, out=delta)
+        hit *= cc
+        hit -= root
+        np.minimum.at(out, np.repeat(offsets[env], counts) + beam, hit)
 
-    if indices:
-        np.minimum.at(out, np.concatenate(indices), np.concatenate(hits))
     out[out > max_distance] = np.inf
     for e in np.flatnonzero(inside):
         out[offsets[e]:offsets[e + 1]] = 0.0
