@@ -40,6 +40,24 @@ def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     return dict(os.environ)
 
 
+@pytest.fixture
+def ros_node(ros_env: dict[str, str]) -> Iterator:
+    """In-process rclpy nodes (``ros_node("name")``) on this test's domain; destroyed and rclpy shut down after."""
+    import rclpy
+
+    rclpy.init()
+    nodes = []
+
+    def make(name: str):
+        nodes.append(rclpy.create_node(name))
+        return nodes[-1]
+
+    yield make
+    for node in nodes:
+        node.destroy_node()
+    rclpy.shutdown()
+
+
 def executable(name: str) -> list[str]:
     """Command line for an installed executable, resolved the way ``ros2 run iltd3_nav NAME`` resolves it."""
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix

@@ -41,12 +41,8 @@ def random_model(tmp_path_factory) -> Path:
 
 
 @pytest.fixture
-def probe(ros_env):
-    rclpy.init()
-    node = rclpy.create_node("closed_loop_probe")
-    yield node
-    node.destroy_node()
-    rclpy.shutdown()
+def probe(ros_node):
+    return ros_node("closed_loop_probe")
 
 
 class Watch:

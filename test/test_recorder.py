@@ -17,14 +17,8 @@ pytestmark = pytest.mark.ros
 
 
 @pytest.fixture
-def node(ros_env):
-    import rclpy
-
-    rclpy.init()
-    node = rclpy.create_node("recorder_test_publisher")
-    yield node
-    node.destroy_node()
-    rclpy.shutdown()
+def node(ros_node):
+    return ros_node("recorder_test_publisher")
 
 
 def spin(node):

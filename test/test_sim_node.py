@@ -36,12 +36,8 @@ LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @pytest.fixture
-def probe(ros_env):
-    rclpy.init()
-    node = rclpy.create_node("sim_test_probe")
-    yield node
-    node.destroy_node()
-    rclpy.shutdown()
+def probe(ros_node):
+    return ros_node("sim_test_probe")
 
 
 @pytest.fixture

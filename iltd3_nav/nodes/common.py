@@ -33,6 +33,21 @@ class StartupError(Exception):
     """A bad parameter, model or world: the node logs this one line and exits with status 1."""
 
 
+class ConfiguredNode(Node):
+    """A node whose ``_setup`` may refuse to start: it is destroyed before that ``StartupError`` propagates."""
+
+    def __init__(self, name: str, **node_kwargs) -> None:
+        super().__init__(name, **node_kwargs)
+        try:
+            self._setup()
+        except StartupError:
+            self.destroy_node()
+            raise
+
+    def _setup(self) -> None:
+        raise NotImplementedError
+
+
 def read_parameters(
     node: Node,
     params: Sequence[Param],

@@ -25,12 +25,11 @@ import torch
 from geometry_msgs.msg import PoseStamped, Quaternion, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Empty, String
 
-from iltd3_nav.nodes.common import Param, StartupError, check_cli, read_parameters, run_node
+from iltd3_nav.nodes.common import ConfiguredNode, Param, StartupError, check_cli, read_parameters, run_node
 from iltd3_nav.runtime import ModelError, NavigationPolicy
 from iltd3_nav.safety import (
     Decision,
@@ -126,16 +125,11 @@ def yaw_of(q: Quaternion) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
-class NavigatorNode(Node):
+class NavigatorNode(ConfiguredNode):
     """Declares the parameters, loads the model, wires topics to the Supervisor. Raises StartupError."""
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
-        try:
-            self._setup()
-        except StartupError:
-            self.destroy_node()
-            raise
 
     def _setup(self) -> None:
         values = read_parameters(self, PARAMETERS, CHOICES)

@@ -38,14 +38,13 @@ from geometry_msgs.msg import PoseStamped, Quaternion, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from iltd3_nav.nodes.common import Param, StartupError, check_cli, read_parameters, run_node
+from iltd3_nav.nodes.common import ConfiguredNode, Param, StartupError, check_cli, read_parameters, run_node
 from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
 from iltd3_nav.sim.robot import RobotConfig
 from iltd3_nav.sim.world import Run, WorldError, load_world
@@ -114,16 +113,11 @@ def parse_request(request: object) -> Run | int | None:
     return None
 
 
-class SimNode(Node):
+class SimNode(ConfiguredNode):
     """Steps one simulated robot on a wall-clock timer and speaks its sensors and outcomes over ROS."""
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
-        try:
-            self._setup()
-        except StartupError:
-            self.destroy_node()
-            raise
 
     # --- set-up -------------------------------------------------------------------------------------
     def _setup(self) -> None:
