@@ -38,17 +38,20 @@ navigator:
     max_angular_acceleration: 0.0
 
     # Lidar: yaw of the lidar's x axis in the robot frame (rad; pi for a lidar mounted backwards),
-    # and how the driver encodes missing returns. 0.0: invalid | no_return | too_close.
-    # Ranges above range_max: no_return | invalid. (+inf is always "no return", NaN always invalid.)
+    # its position ahead of the base centre, the point the robot turns about (m; negative: behind it; only
+    # the emergency stop uses it), and how the driver encodes missing returns. 0.0: invalid | no_return |
+    # too_close. Ranges above range_max: no_return | invalid. (+inf is always "no return", NaN always invalid.)
     lidar_yaw_offset: 0.0
+    lidar_x_offset: 0.0
     zero_range_means: invalid
     above_max_range_means: no_return
 
     # Safety. Scan or odometry older than stale_timeout (s) stops the robot until fresh input returns.
     stale_timeout: 0.5
-    # Emergency stop: a valid return closer than stop_distance (m, from the lidar, along the direction of
-    # travel) inside a corridor of half width stop_half_width (m) stops linear motion that way;
-    # turning in place stays allowed. The defaults fit the built-in simulator's robot (radius 0.2 m).
+    # Emergency stop: a valid return the robot would sweep within stop_distance (m of travel of the base
+    # centre along the commanded arc (v, w), forwards or backwards), in a band of half width stop_half_width
+    # (m) around that arc, stops linear motion that way; turning in place stays allowed.
+    # The defaults fit the built-in simulator's robot (radius 0.2 m).
     stop_distance: 0.3
     stop_half_width: 0.2
 

@@ -7,10 +7,11 @@ messages and publishes what it decides. Rules (Nav2's velocity smoother and coll
 - Stale scan or odometry (older than ``stale_timeout``), a scan with bad geometry or no usable beams,
   a non-finite pose, a policy that raises or returns NaN: command zero and say why in the state.
   The state is recomputed on every decision, so the node recovers by itself when good input returns.
-- Emergency stop: a valid beam inside the corridor the robot would sweep in its direction of travel
-  (``stop_distance`` long, ``2 * stop_half_width`` wide, measured from the lidar) stops linear motion in that
-  direction; turning in place stays allowed. Reversing needs usable beams behind the robot: a lidar that does
-  not see backwards never reverses blind.
+- Emergency stop: a valid beam inside the band the robot would sweep along the commanded arc (v, w) in its
+  direction of travel (``stop_distance`` of travel of the base centre, ``2 * stop_half_width`` wide, with the
+  lidar ``lidar_x_offset`` ahead of the base centre) stops linear motion in that direction; turning in place
+  stays allowed. Reversing needs usable beams behind the robot: a lidar that does not see backwards never
+  reverses blind.
 - Optional acceleration limits smooth the policy's commands; stops (faults, e-stop, goal reached, cancel) are
   applied at once, because a smoothed stop is a late stop.
 """
@@ -30,6 +31,8 @@ from iltd3_nav.sim.robot import ActionLimits
 
 REAR_HALF_ANGLE = math.radians(30.0)
 """Beams within this angle of straight back count as seeing behind the robot (needed to reverse)."""
+STRAIGHT_CURVATURE = 1e-9
+"""1/m: a commanded arc flatter than this (radius above 1e9 m) is checked as a straight corridor."""
 
 
 class State(StrEnum):
@@ -82,10 +85,76 @@ class ScanReport:
     """What the safety layer needs from one scan; ``problem`` is set when the scan must not be used."""
 
     usable: int
-    ahead: float  # m to the nearest valid return inside the forward corridor (inf: none)
+    ahead: float  # m to the nearest valid return inside the straight (w = 0) forward corridor (inf: none)
     behind: float  # same, backwards
     sees_behind: bool
     problem: str | None = None
+    points: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)
+    """x and y (m, base frame: origin at the base centre) of the valid returns the arc check may need (all of
+    them, or those near enough to matter for ``inspect_scan``'s ``stop_distance``); None in a report built by
+    hand, which then only knows the straight corridors ``ahead`` and ``behind``."""
+
+    def clearance(self, v: float, w: float, half_width: float, reach: float) -> float:
+        """m the base centre can travel along the arc of (v, w), in the direction of v, before the band of
+        ``half_width`` around its path meets a return (inf: none within ``reach``; v = 0: inf)."""
+        if v == 0.0:
+            return math.inf
+        if self.points is None:
+            return self.ahead if v > 0.0 else self.behind
+        return arc_clearance(*self.points, v, w, half_width, reach)
+
+
+def arc_clearance(x: np.ndarray, y: np.ndarray, v: float, w: float, half_width: float, reach: float) -> float:
+    """Travel (m, along the path of the base centre) on the arc of (v, w) until the robot's cross-section
+    sweeps one of the points (x, y) (base frame); inf when none is swept within ``reach``.
+
+    The cross-section is the segment of half width ``half_width`` through the base centre, perpendicular to
+    the heading; straight ahead this is the rectangle 0 < x < reach, |y| <= half_width. Reversing is driving
+    forward along the mirror image (x -> -x, same w / v). Points farther than reach + half_width from the
+    base centre cannot be swept within reach, so the trigonometry runs on the few near ones only.
+    """
+    if v == 0.0:
+        return math.inf
+    h = half_width
+    r2 = x * x + y * y
+    near = r2 <= (reach + h) ** 2
+    x, y, r2 = x[near], y[near], r2[near]
+    if x.size == 0:
+        return math.inf
+    if v < 0.0:
+        x = -x
+    k = w / v  # signed curvature of the path in the (mirrored) frame where it runs forward
+    if not math.isfinite(k):  # |v| near 1e-308: turning in place
+        return math.inf
+    if k < 0.0:
+        y, k = -y, -k  # right turns are mirrored left turns
+    if k < STRAIGHT_CURVATURE:
+        travel = x[(np.abs(y) <= h) & (x > 0.0)]
+    else:
+        # Centre of the turn at (0, R), R = 1/k. With q = (rho^2 - R^2) / (2R) for a point at rho from that
+        # centre, the band R - h <= rho <= R + h reads h*h*k/2 - h <= q <= h + h*h*k/2 (stable for tiny k).
+        q = 0.5 * k * r2 - y
+        inner = 0.5 * k * h * h - h
+        band = q <= h + 0.5 * k * h * h
+        if k * h < 1.0:
+            band &= q >= inner
+        # A point's angle about the centre, from the start, is atan2(a, b) (the start is straight below it).
+        a, b, q = k * x[band], 1.0 - k * y[band], q[band]
+        sweep = k * reach  # the angle the robot turns through within reach
+        if sweep <= math.pi and k * h <= 1.0:
+            # The usual case: only points inside the swept sector (0, sweep] need their angle (a few).
+            inside = (a > 0.0) & (a * math.cos(sweep) <= b * math.sin(sweep))
+            travel = np.arctan2(a[inside], b[inside]) / k
+        else:  # a tight turn: the sweep passes half a circle, or R < h
+            angle = np.mod(np.arctan2(a, b), 2.0 * math.pi)
+            if k * h > 1.0:  # R < h: the segment reaches past the centre, and its far end sweeps rho < h - R
+                far = q < inner
+                angle[far] = np.minimum(angle[far], np.mod(angle[far] - math.pi, 2.0 * math.pi))
+            travel = angle[angle > 0.0] / k
+    if travel.size == 0:
+        return math.inf
+    nearest = float(travel.min())
+    return nearest if nearest <= reach else math.inf
 
 
 @lru_cache(maxsize=16)
@@ -107,20 +176,30 @@ def inspect_scan(
     range_max: float,
     *,
     stop_half_width: float,
+    stop_distance: float = math.inf,
     yaw_offset: float = 0.0,
+    lidar_x_offset: float = 0.0,
     zero_means: ZeroMeaning = "invalid",
     above_max_means: AboveMaxMeaning = "no_return",
 ) -> ScanReport:
-    """Usable beam count and the nearest valid return in the forward and backward corridors.
+    """Usable beam count, the valid returns in the base frame (for ``ScanReport.clearance``) and the nearest
+    one in the straight forward and backward corridors.
 
-    Range encodings follow ``perception.classify_ranges`` (so -inf, "too close", counts as an obstacle at
-    ``range_min``); a scan whose geometry or data the policy cannot use gets ``problem`` set.
+    With a finite ``stop_distance`` only returns within ``stop_distance + stop_half_width`` of the base centre
+    are kept (no farther one can be swept within the stop distance; ``ahead``/``behind`` are inf beyond), which
+    makes the scan check cheaper. ``lidar_x_offset``: m the lidar sits ahead of the base centre (the turning
+    centre). Range encodings follow ``perception.classify_ranges`` (so -inf, "too close", counts as an obstacle
+    at ``range_min``); a scan whose geometry or data the policy cannot use gets ``problem`` set.
     """
     r = np.asarray(ranges, dtype=np.float64).reshape(-1)
     last_bearing = angle_min + max(r.size - 1, 0) * angle_increment
     angles = (angle_min, angle_increment, yaw_offset, last_bearing)
     if not all(math.isfinite(a) for a in angles) or angle_increment == 0.0:
         problem = f"bad scan angles (angle_min={angle_min}, angle_increment={angle_increment})"
+    elif not math.isfinite(lidar_x_offset):
+        problem = f"bad lidar_x_offset={lidar_x_offset}"
+    elif not (stop_distance >= 0.0 and stop_half_width >= 0.0):
+        problem = f"bad stop corridor (stop_distance={stop_distance}, stop_half_width={stop_half_width})"
     elif not (range_min >= 0.0 and range_max > range_min):
         problem = f"bad scan limits (range_min={range_min}, range_max={range_max})"
     elif r.size == 0:
@@ -137,15 +216,23 @@ def inspect_scan(
     if count == 0:
         return ScanReport(0, 0.0, 0.0, False, "scan has no usable beams")
     cos, sin = _beam_directions(r.size, float(angle_min), float(angle_increment), float(yaw_offset))
-    d = distances[usable]
-    x, y = d * cos[usable], d * sin[usable]
+    sees_behind = bool(np.any(cos[usable] <= -math.cos(REAR_HALF_ANGLE)))
+    # A return is at most |lidar_x_offset| farther from the base centre than from the lidar: this cut keeps
+    # every return within stop_distance + stop_half_width of the base centre (distances is inf where unusable).
+    cut = stop_distance + stop_half_width + abs(lidar_x_offset)
+    keep = np.flatnonzero(distances <= cut if cut < math.inf else usable)
+    d = distances[keep]
+    x, y = d * cos[keep], d * sin[keep]
+    if lidar_x_offset != 0.0:
+        x += lidar_x_offset
     in_lane = np.abs(y) <= stop_half_width
     ahead, behind = x[in_lane & (x > 0.0)], -x[in_lane & (x < 0.0)]
     return ScanReport(
         usable=count,
         ahead=float(ahead.min()) if ahead.size else math.inf,
         behind=float(behind.min()) if behind.size else math.inf,
-        sees_behind=bool(np.any(cos[usable] <= -math.cos(REAR_HALF_ANGLE))),
+        sees_behind=sees_behind,
+        points=(x, y),
     )
 
 
@@ -273,7 +360,8 @@ class Supervisor:
         return None if scan.problem is None else (State.ERROR, scan.problem)
 
     def _filter(self, now: float, v: float, w: float, scan: ScanReport) -> Decision:
-        """Limits, then acceleration limits, then the emergency stop (which overrides smoothing)."""
+        """Limits, then acceleration limits, then the emergency stop on the arc of the resulting (v, w)
+        (which overrides smoothing)."""
         limits, config = self.config.limits, self.config
         v = min(max(v, limits.v_min), limits.v_max)
         w = min(max(w, -limits.w_max), limits.w_max)
@@ -284,12 +372,12 @@ class Supervisor:
         if config.max_angular_accel > 0.0:
             w = w_prev + min(max(w - w_prev, -config.max_angular_accel * dt), config.max_angular_accel * dt)
         state, detail = State.NAVIGATING, "navigating"
-        if scan.ahead < config.stop_distance:
-            state, detail = State.BLOCKED, "obstacle within stop distance ahead: forward motion stopped"
-            v = min(v, 0.0)
-        if v < 0.0 and not scan.sees_behind:
+        reach, half_width = config.stop_distance, config.stop_half_width
+        if v > 0.0 and scan.clearance(v, w, half_width, reach) < reach:
+            state, detail, v = State.BLOCKED, "obstacle within stop distance ahead: forward motion stopped", 0.0
+        elif v < 0.0 and not scan.sees_behind:
             state, detail, v = State.BLOCKED, "no usable beams behind: reversing refused", 0.0
-        elif scan.behind < config.stop_distance and v < 0.0:
+        elif v < 0.0 and scan.clearance(v, w, half_width, reach) < reach:
             state, detail, v = State.BLOCKED, "obstacle within stop distance behind: reversing stopped", 0.0
         return self._emit(now, v, w, state, detail)
 

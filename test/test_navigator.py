@@ -32,6 +32,7 @@ from sensor_msgs.msg import LaserScan  # noqa: E402
 from std_msgs.msg import Empty, String  # noqa: E402
 
 from iltd3_nav.export import export_random_policy  # noqa: E402
+from iltd3_nav.nodes.common import StartupError  # noqa: E402
 from iltd3_nav.nodes.navigator import PARAMETERS, NavigatorNode, main  # noqa: E402
 
 LIMITS = (0.0, 0.5, 1.0)  # v_min, v_max, w_max of export_random_policy's models
@@ -355,6 +356,18 @@ def test_period_mode_decides_at_the_model_control_period(ros_env, model, one_tor
         rclpy.shutdown()
     assert 8 <= len(recorder.sent) <= 26  # ~20 decisions at the model's 0.1 s, not one per scan
     assert all(within_limits(m.linear.x, m.angular.z) for m in recorder.sent)
+
+
+# --- the node's handlers called in-process (no DDS) ------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["lidar_x_offset", "lidar_yaw_offset"])
+def test_non_finite_lidar_offsets_refuse_to_start(ros_env, model, name):
+    rclpy.init()
+    try:
+        with pytest.raises(StartupError, match=f"{name}=nan must be a finite number"):
+            in_process_navigator(model, **{name: math.nan})
+    finally:
+        rclpy.shutdown()
 
 
 # --- fuzz: the scan handler in-process ------------------------------------------------------------------

@@ -14,6 +14,7 @@ from iltd3_nav.safety import (
     ScanReport,
     State,
     Supervisor,
+    arc_clearance,
     clamp_limits,
     inspect_scan,
 )
@@ -92,6 +93,132 @@ def test_inspect_scan_flags_unusable_scans(change, problem):
 def test_front_only_lidar_does_not_see_behind():
     report = inspect_scan(**ring(270, 3.0, fov=math.radians(270)), stop_half_width=0.15)
     assert report.problem is None and not report.sees_behind
+
+
+def obstacle_scan(*points: tuple[float, float], beams: int = 1800) -> dict:
+    """A 360-degree lidar at the origin seeing open space (8 m) except one return at each (x, y) (lidar frame)."""
+    scan = ring(beams, 8.0)
+    for x, y in points:
+        beam = round((math.atan2(y, x) - scan["angle_min"]) / scan["angle_increment"]) % beams
+        scan["ranges"][beam] = math.hypot(x, y)
+    return scan
+
+
+def test_inspect_scan_applies_the_lidar_x_offset():
+    scan = obstacle_scan((0.15, 0.0), (-0.1, 0.0))  # 0.15 m ahead of and 0.1 m behind the lidar
+    at_centre = inspect_scan(**scan, stop_half_width=0.2)
+    assert (at_centre.ahead, at_centre.behind) == pytest.approx((0.15, 0.1))
+    forward = inspect_scan(**scan, stop_half_width=0.2, lidar_x_offset=0.2)  # lidar 0.2 m ahead of the centre
+    assert (forward.ahead, forward.behind) == pytest.approx((0.1, 7.8), abs=0.01)  # both are ahead of the centre
+    assert forward.clearance(0.3, 0.0, 0.2, 0.3) == pytest.approx(0.1)
+    rear = inspect_scan(**scan, stop_half_width=0.2, lidar_x_offset=-0.2)  # lidar 0.2 m behind the centre
+    assert (rear.ahead, rear.behind) == pytest.approx((7.8, 0.05), abs=0.01)
+    assert inspect_scan(**scan, stop_half_width=0.2, lidar_x_offset=math.nan).problem.startswith("bad lidar")
+
+
+def test_inspect_scan_with_stop_distance_keeps_only_the_returns_that_can_matter():
+    scan = obstacle_scan((0.25, 0.0), (0.4, 0.3), (0.5, -0.5))
+    full = inspect_scan(**scan, stop_half_width=0.2)
+    near = inspect_scan(**scan, stop_half_width=0.2, stop_distance=0.3)
+    assert full.points[0].size == 1800 and near.points[0].size == 2  # 0.25 m and 0.5 m away; 0.71 m is cut
+    assert near.ahead == full.ahead == pytest.approx(0.25)
+    for v, w in [(0.3, 0.0), (0.3, 1.0), (0.1, -1.0), (-0.2, 0.4)]:
+        assert near.clearance(v, w, 0.2, 0.3) == full.clearance(v, w, 0.2, 0.3)
+
+
+def swept_reference(px: float, py: float, v: float, w: float, half_width: float, reach: float) -> float:
+    """Brute force: step the robot along the arc of (v, w) and report the travel at which the point first
+    crosses the robot's lateral axis within half_width of the base centre (inf: not within reach)."""
+    s = np.linspace(0.0, reach, 6_001)
+    theta = s * (w / abs(v))  # heading after travelling s (w t with t = s / |v|)
+    if w == 0.0:
+        cx, cy = np.sign(v) * s, np.zeros_like(s)
+    else:
+        radius = v / w
+        cx, cy = radius * np.sin(theta), radius * (1.0 - np.cos(theta))
+    dx, dy = px - cx, py - cy
+    along = dx * np.cos(theta) + dy * np.sin(theta)  # the point in the robot frame at each step
+    lateral = -dx * np.sin(theta) + dy * np.cos(theta)
+    crossing = np.flatnonzero((np.sign(along[:-1]) != np.sign(along[1:])) & (np.abs(lateral[1:]) <= half_width))
+    crossing = crossing[along[crossing] != 0.0]  # on the axis at the start: not ahead (as x > 0 straight)
+    return float(s[crossing[0] + 1]) if crossing.size else math.inf
+
+
+@pytest.mark.parametrize(("v", "w"), [(0.4, 0.0), (0.4, 0.8), (0.3, -1.0), (0.05, 1.0), (0.01, -1.0),
+                                      (-0.2, 0.0), (-0.2, 0.5), (-0.1, -1.0), (0.4, 1e-12)],
+                         ids=lambda value: f"{value:g}")
+def test_arc_clearance_matches_a_brute_force_sweep(v, w):
+    rng = np.random.default_rng(7)
+    h, reach = 0.2, 0.3
+    x, y = rng.uniform(-0.6, 0.6, 250), rng.uniform(-0.6, 0.6, 250)
+    compared = 0
+    for px, py in zip(x, y, strict=True):
+        expected = swept_reference(px, py, v, w, h, reach)
+        got = arc_clearance(np.array([px]), np.array([py]), v, w, h, reach)
+        if abs(expected - reach) < 2e-3 or abs(got - reach) < 2e-3:
+            continue  # on the edge of reach: the sampling decides
+        lateral_edge = [arc_clearance(np.array([px]), np.array([py]), v, w, h + d, reach) for d in (-2e-3, 2e-3)]
+        if lateral_edge[0] != lateral_edge[1]:
+            continue  # on the edge of the band
+        assert got == pytest.approx(expected, abs=1e-4), (px, py)  # the sampling step is 5e-5 m
+        compared += 1
+    assert compared > 220
+    hits = [arc_clearance(np.array([px]), np.array([py]), v, w, h, reach) < reach for px, py in zip(x, y, strict=True)]
+    assert sum(hits) >= 5  # the sample does exercise blocking
+    assert arc_clearance(x, y, v, w, h, reach) == min(
+        arc_clearance(np.array([px]), np.array([py]), v, w, h, reach) for px, py in zip(x, y, strict=True))
+
+
+def test_straight_arc_is_the_old_corridor():
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(-1.0, 1.0, 5000), rng.uniform(-1.0, 1.0, 5000)
+    lane = np.abs(y) <= 0.2
+    ahead, behind = x[lane & (x > 0)], -x[lane & (x < 0)]
+    nearest = [ahead[ahead < 0.3].min(), behind[behind < 0.3].min()]
+    assert arc_clearance(x, y, 0.4, 0.0, 0.2, 0.3) == nearest[0]
+    assert arc_clearance(x, y, -0.4, 0.0, 0.2, 0.3) == nearest[1]
+    assert arc_clearance(x, y, 0.4, 1e-7, 0.2, 0.3) == pytest.approx(nearest[0], abs=1e-6)
+    assert arc_clearance(x, y, 0.0, 1.0, 0.2, 0.3) == math.inf  # turning in place sweeps nothing
+
+
+@settings(max_examples=300, deadline=None)
+@given(v=st.floats(-1.0, 1.0), w=st.floats(-2.0, 2.0), seed=st.integers(0, 2**32 - 1),
+       scale=st.sampled_from([0.05, 0.5, 5.0]))
+def test_every_command_gets_a_clearance_and_a_bounded_decision(v, w, seed, scale):
+    rng = np.random.default_rng(seed)
+    x, y = rng.normal(0.0, scale, 50), rng.normal(0.0, scale, 50)
+    clearance = arc_clearance(x, y, v, w, 0.2, 0.3)
+    assert clearance == math.inf or 0.0 < clearance <= 0.3
+    report = ScanReport(50, math.inf, math.inf, True, points=(x, y))
+    limits = ActionLimits(-1.0, 1.0, 2.0)
+    decision = navigating(SafetyConfig(limits=limits)).decide(0.0, report, lambda *_: (v, w))
+    assert decision.w == w and (decision.v == v or (decision.v == 0.0 and decision.state == State.BLOCKED))
+    assert decision.v == 0.0 or clearance == math.inf
+
+
+def test_emergency_stop_follows_the_commanded_arc():
+    sup = navigating(SafetyConfig(stop_distance=0.3, stop_half_width=0.2))
+    # Front left, 0.22 m to the side: outside the straight corridor, on the path of a left turn (R = 0.5 m).
+    report = inspect_scan(**obstacle_scan((0.15, 0.22)), stop_half_width=0.2, stop_distance=0.3)
+    assert report.ahead == math.inf
+    left = sup.decide(0.0, report, lambda *_: (0.4, 0.8))
+    assert (left.state, left.v, left.w) == (State.BLOCKED, 0.0, 0.8)  # turning stays allowed
+    assert sup.decide(0.0, report, lambda *_: (0.4, 0.0)).state == State.NAVIGATING  # straight misses it
+    assert sup.decide(0.0, report, lambda *_: (0.4, -0.8)).v == 0.4  # so does a right turn
+    # Dead ahead at 0.25 m: blocks going straight, not a tight left turn whose band passes beside it.
+    narrow = SafetyConfig(stop_distance=0.3, stop_half_width=0.05)
+    report = inspect_scan(**obstacle_scan((0.25, 0.0)), stop_half_width=0.05, stop_distance=0.3)
+    assert navigating(narrow).decide(0.0, report, lambda *_: (0.4, 0.0)).state == State.BLOCKED
+    assert navigating(narrow).decide(0.0, report, lambda *_: (0.3, 1.0)).v == 0.3  # R = 0.3 m
+
+
+def test_reversing_follows_the_arc_too():
+    config = SafetyConfig(limits=ActionLimits(-0.2, 0.5, 1.0), stop_distance=0.3, stop_half_width=0.2)
+    # Behind right: reversing with w > 0 swings the robot's rear that way (heading turns left while backing).
+    report = inspect_scan(**obstacle_scan((-0.15, -0.22)), stop_half_width=0.2, stop_distance=0.3)
+    assert report.behind == math.inf and report.sees_behind
+    assert navigating(config).decide(0.0, report, lambda *_: (-0.2, 0.4)).state == State.BLOCKED
+    assert navigating(config).decide(0.0, report, lambda *_: (-0.2, -0.4)).v == -0.2
 
 
 # --- goal state machine and watchdog ----------------------------------------------------------------

@@ -67,11 +67,14 @@ PARAMETERS = (
     Param("max_linear_acceleration", 0.0, "m/s^2 limit on policy commands; 0: off (stops are never smoothed)"),
     Param("max_angular_acceleration", 0.0, "rad/s^2 limit on policy commands; 0: off"),
     Param("lidar_yaw_offset", 0.0, "rad added to every beam bearing (lidar mounted rotated about z)"),
+    Param("lidar_x_offset", 0.0, "m the lidar sits ahead of the base centre (negative: behind); used by the e-stop"),
     Param("zero_range_means", "invalid", "how the driver's 0.0 ranges read: invalid | no_return | too_close"),
     Param("above_max_range_means", "no_return", "ranges > range_max read as: no_return | invalid"),
     Param("stale_timeout", 0.5, "s; scan or odometry older than this stops the robot"),
-    Param("stop_distance", 0.3, "m from the lidar; a valid return this close in the travel corridor stops v"),
-    Param("stop_half_width", 0.2, "m; half width of that corridor (the robot's half width; sim robot: 0.2)"),
+    Param("stop_distance", 0.3, "m of travel along the commanded arc; a valid return the robot would sweep "
+                                "within it stops v (turning in place stays allowed)"),
+    Param("stop_half_width", 0.2, "m; half width of the band swept along that arc (the robot's half width; "
+                                  "sim robot: 0.2)"),
     Param("control_mode", "scan", "scan: decide on every scan | period: on a timer at the model's control period"),
 )
 CHOICES = {
@@ -134,8 +137,12 @@ class NavigatorNode(ConfiguredNode):
     def _setup(self) -> None:
         values = read_parameters(self, PARAMETERS, CHOICES)
         get = values.__getitem__
+        for name in ("lidar_yaw_offset", "lidar_x_offset"):  # NaN would silently switch the e-stop off
+            if not math.isfinite(get(name)):
+                raise StartupError(f"cannot start: parameter {name}={get(name)!r} must be a finite number")
         self.scan_options = dict(yaw_offset=get("lidar_yaw_offset"), zero_means=get("zero_range_means"),
                                  above_max_means=get("above_max_range_means"))
+        self.lidar_x_offset = get("lidar_x_offset")
         self.odom_frame, self.trust_goal_frame = get("odom_frame"), get("trust_goal_frame")
         self.stamped, self.cmd_frame = get("cmd_vel_stamped"), get("cmd_vel_frame_id")
 
@@ -226,7 +233,9 @@ class NavigatorNode(ConfiguredNode):
         ranges = np.frombuffer(msg.ranges, dtype=np.float32) if len(msg.ranges) else np.zeros(0, np.float32)
         geometry = (msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max)
         try:
-            report = inspect_scan(ranges, *geometry, stop_half_width=self.supervisor.config.stop_half_width,
+            config = self.supervisor.config
+            report = inspect_scan(ranges, *geometry, stop_half_width=config.stop_half_width,
+                                  stop_distance=config.stop_distance, lidar_x_offset=self.lidar_x_offset,
                                   **self.scan_options)
         except Exception as error:  # last resort: nothing a driver sends may kill the node and leave v standing
             report = ScanReport(0, 0.0, 0.0, False, f"unreadable scan: {type(error).__name__}: {error}")
