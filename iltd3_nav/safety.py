@@ -349,10 +349,12 @@ class Supervisor:
         timeout = self.config.stale_timeout
         if self._pose is None:
             return State.STALE_INPUT, "waiting for odometry"
-        if now - self._odom_time > timeout:
-            return State.STALE_INPUT, f"no odometry for more than {timeout:g} s"
-        if now - self._scan_time > timeout:
-            return State.STALE_INPUT, f"no scan for more than {timeout:g} s"
+        for name, received in (("odometry", self._odom_time), ("scan", self._scan_time)):
+            age = now - received
+            if age > timeout:
+                return State.STALE_INPUT, f"no {name} for more than {timeout:g} s"
+            if age < -timeout:  # the clock stepped back (NTP, a restarted /clock): ages mean nothing now
+                return State.STALE_INPUT, f"clock went back since the last {name}: waiting for a fresh one"
         return None
 
     @staticmethod

@@ -28,12 +28,13 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data  # noqa: E402
+from rclpy.time import Time  # noqa: E402
 from sensor_msgs.msg import LaserScan  # noqa: E402
 from std_msgs.msg import Empty, String  # noqa: E402
 
 from iltd3_nav.export import export_random_policy  # noqa: E402
 from iltd3_nav.nodes.common import StartupError  # noqa: E402
-from iltd3_nav.nodes.navigator import PARAMETERS, NavigatorNode, main  # noqa: E402
+from iltd3_nav.nodes.navigator import PARAMETERS, NavigatorNode, history_time, main  # noqa: E402
 
 LIMITS = (0.0, 0.5, 1.0)  # v_min, v_max, w_max of export_random_policy's models
 STALE_TIMEOUT = 0.5
@@ -359,6 +360,95 @@ def test_period_mode_decides_at_the_model_control_period(ros_env, model, one_tor
 
 
 # --- the node's handlers called in-process (no DDS) ------------------------------------------------------
+
+def test_history_time_is_the_scan_stamp_unless_unset_or_far_off():
+    assert history_time(100.02, 100.05, 0.5) == (100.02, None)
+    assert history_time(100.3, 100.05, 0.5) == (100.3, None)  # a lidar clock a little ahead is fine
+    assert history_time(0.0, 100.05, 0.5) == (100.05, "unset")
+    assert history_time(99.0, 100.05, 0.5) == (100.05, "far")
+    assert history_time(100.6, 100.05, 0.5) == (100.05, "far")
+
+
+@pytest.fixture
+def navigator(ros_env, model, one_torch_thread):
+    """``navigator(**params)``: in-process navigators with their Recorders; destroyed and rclpy shut down after."""
+    rclpy.init()
+    nodes = []
+
+    def make(**params):
+        nodes.append(in_process_navigator(model, **params))
+        return nodes[-1]
+
+    yield make
+    for node, _ in nodes:
+        node.destroy_node()
+    rclpy.shutdown()
+
+
+class Warnings:
+    """Stands in for the node's logger, keeping its warnings."""
+
+    def __init__(self, logger) -> None:
+        self.logger, self.lines = logger, []
+
+    def warning(self, text: str) -> None:
+        self.lines.append(text)
+
+    def __getattr__(self, name):
+        return getattr(self.logger, name)
+
+
+def spy_on_stamps(node: NavigatorNode) -> list[float]:
+    stamps: list[float] = []
+    act = node.policy.act
+    node.policy.act = lambda *args, stamp, **kwargs: stamps.append(stamp) or act(*args, stamp=stamp, **kwargs)
+    return stamps
+
+
+@pytest.mark.parametrize("mode", ["scan", "period"])
+def test_policy_history_is_sampled_on_the_scan_stamp(navigator, mode):
+    node, recorder = navigator(goal_x=50.0, goal_y=0.0, control_mode=mode)
+    stamps = spy_on_stamps(node)
+    logger = Warnings(node.get_logger())
+    node.get_logger = lambda: logger
+    scan, odom = scan_message(), odom_message()
+
+    def play(stamp: float | None) -> float:
+        """One odometry + scan stamped ``stamp`` s from now (None: unset); the decision's history time."""
+        before = node.now()
+        scan.header.stamp = Time(seconds=0).to_msg() if stamp is None else Time(seconds=before + stamp).to_msg()
+        node.on_odom(odom)
+        node.on_scan(scan)
+        if mode == "period":
+            node.on_control_timer()
+        assert node.supervisor.status()["state"] == "navigating"
+        return stamps[-1] - before
+
+    assert play(-0.08) == pytest.approx(-0.08, abs=1e-6)  # the sensor's time, not the receive time
+    assert play(0.3) == pytest.approx(0.3, abs=1e-6)
+    for off in (-30.0, -30.0, 30.0):  # more than stale_timeout off the node clock: the receive time
+        assert 0.0 <= play(off) < 0.5
+    assert play(None) >= 0.0  # unset: the receive time
+    assert play(-0.05) == pytest.approx(-0.05, abs=1e-6)  # good stamps are used again
+    assert [line.split(":")[0] for line in logger.lines] == [  # each kind of fallback logged once
+        "scan header.stamp is -30.000 s off the node clock (more than stale_timeout=0.5 s)",
+        "scans carry no header.stamp"]
+    assert recorder.sent
+
+
+def test_inputs_are_ignored_while_the_sim_clock_reads_zero(navigator):
+    """use_sim_time without /clock: every input would arrive at t = 0 and look fresh forever (the watchdog
+    timer does not run either), so a lidar that died would leave the last command standing."""
+    node, recorder = navigator(goal_x=50.0, goal_y=0.0, use_sim_time=True)
+    for _ in range(3):
+        node.on_odom(odom_message())
+        node.on_scan(scan_message())
+    assert recorder.sent == [] and node.supervisor.distance is None
+    node.get_clock().set_ros_time_override(Time(seconds=5.0))  # what the first /clock message does
+    node.on_odom(odom_message())
+    node.on_scan(scan_message())
+    assert len(recorder.sent) == 1 and node.supervisor.status()["state"] == "navigating"
+
 
 @pytest.mark.parametrize("name", ["lidar_x_offset", "lidar_yaw_offset"])
 def test_non_finite_lidar_offsets_refuse_to_start(ros_env, model, name):

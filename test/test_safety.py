@@ -283,6 +283,18 @@ def test_stale_input_stops_and_recovers(odom_t, scan_t, detail):
     assert sup.decide(1.0, CLEAR, FULL_SPEED).state == State.NAVIGATING
 
 
+def test_a_clock_that_steps_back_stops_until_fresh_input():
+    sup = navigating(now=100.0)
+    assert sup.decide(100.0, CLEAR, FULL_SPEED).state == State.NAVIGATING
+    stop = sup.watchdog(3.0)  # NTP or a restarted /clock: the inputs' ages say nothing any more
+    assert (stop.state, stop.v, stop.w) == (State.STALE_INPUT, 0.0, 0.0)
+    assert "clock went back" in stop.detail
+    assert sup.watchdog(99.8) is None  # a step back within the timeout is only jitter
+    sup.on_odometry(3.0, 0.0, 0.0, 0.0)
+    sup.on_scan(3.0)
+    assert sup.decide(3.0, CLEAR, FULL_SPEED).state == State.NAVIGATING
+
+
 def test_waiting_for_odometry():
     sup = Supervisor(SafetyConfig())
     sup.set_goal(1.0, 1.0)

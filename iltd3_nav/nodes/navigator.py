@@ -123,6 +123,25 @@ def one_line(message: str) -> str:
     return f"{lines[0]} ... {cause}"
 
 
+def stamp_seconds(msg: LaserScan) -> float:
+    """The scan's header.stamp in seconds (0.0: unset)."""
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def history_time(stamp: float, received: float, tolerance: float) -> tuple[float, str | None]:
+    """The time the policy's history samples a scan at, and why it is not the scan's stamp (None: it is).
+
+    The scan's header.stamp (sensor time: replays are deterministic and DDS delay does not shift the
+    sampling), unless it is unset (0) or more than ``tolerance`` (the stale timeout) away from the receive
+    time on the node clock (a lidar on another clock, a frozen or wild stamp): then the receive time.
+    """
+    if stamp == 0.0:
+        return received, "unset"
+    if not abs(stamp - received) <= tolerance:
+        return received, "far"
+    return stamp, None
+
+
 def yaw_of(q: Quaternion) -> float:
     """Yaw (rad) of a geometry_msgs/Quaternion."""
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
@@ -143,6 +162,7 @@ class NavigatorNode(ConfiguredNode):
         self.scan_options = dict(yaw_offset=get("lidar_yaw_offset"), zero_means=get("zero_range_means"),
                                  above_max_means=get("above_max_range_means"))
         self.lidar_x_offset = get("lidar_x_offset")
+        self.logged_once: set[str] = set()
         self.odom_frame, self.trust_goal_frame = get("odom_frame"), get("trust_goal_frame")
         self.stamped, self.cmd_frame = get("cmd_vel_stamped"), get("cmd_vel_frame_id")
 
@@ -172,7 +192,7 @@ class NavigatorNode(ConfiguredNode):
         self.create_subscription(Empty, "~/cancel", self.on_cancel, 10)
         self.create_timer(WATCHDOG_PERIOD, self.on_watchdog)
         self.create_timer(STATUS_PERIOD, self.publish_status)
-        self.latest_scan: LaserScan | None = None
+        self.latest_scan: tuple[LaserScan, float] | None = None  # with its receive time
         self.period_mode = get("control_mode") == "period"
         if self.period_mode:
             self.create_timer(float(self.policy.metadata["control_period"]), self.on_control_timer)
@@ -188,21 +208,39 @@ class NavigatorNode(ConfiguredNode):
     def now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def on_scan(self, msg: LaserScan) -> None:
+    def log_once(self, key: str, text: str) -> None:
+        if key not in self.logged_once:
+            self.logged_once.add(key)
+            self.get_logger().warning(text)
+
+    def input_time(self) -> float | None:
+        """Receive time on the node clock; None while that clock reads 0 (use_sim_time before the first
+        /clock): an input that cannot be timed cannot be judged fresh, so it is ignored."""
         now = self.now()
+        if now > 0.0:
+            return now
+        self.log_once("clock", "the node clock reads 0 (use_sim_time:=true but no /clock yet?): "
+                               "scans and odometry are ignored until it runs")
+        return None
+
+    def on_scan(self, msg: LaserScan) -> None:
+        if (now := self.input_time()) is None:
+            return
         self.supervisor.on_scan(now)
         if self.period_mode:
-            self.latest_scan = msg
+            self.latest_scan = (msg, now)
         else:
-            self.control(msg, now)
+            self.control(msg, now, now)
 
     def on_control_timer(self) -> None:
         if self.latest_scan is not None:
-            self.control(self.latest_scan, self.now())
+            self.control(*self.latest_scan, self.now())
 
     def on_odom(self, msg: Odometry) -> None:
+        if (now := self.input_time()) is None:
+            return
         p = msg.pose.pose
-        self.supervisor.on_odometry(self.now(), p.position.x, p.position.y, yaw_of(p.orientation))
+        self.supervisor.on_odometry(now, p.position.x, p.position.y, yaw_of(p.orientation))
 
     def on_goal(self, msg: PoseStamped) -> None:
         frame, x, y = msg.header.frame_id, msg.pose.position.x, msg.pose.position.y
@@ -229,7 +267,8 @@ class NavigatorNode(ConfiguredNode):
         self.get_logger().info(f"new goal ({x:.2f}, {y:.2f}) in '{self.odom_frame}'")
 
     # --- decisions ----------------------------------------------------------------------------------
-    def control(self, msg: LaserScan, now: float) -> None:
+    def control(self, msg: LaserScan, received: float, now: float) -> None:
+        """Decide at ``now`` on a scan that arrived at ``received`` (the same in scan mode)."""
         ranges = np.frombuffer(msg.ranges, dtype=np.float32) if len(msg.ranges) else np.zeros(0, np.float32)
         geometry = (msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max)
         try:
@@ -239,10 +278,23 @@ class NavigatorNode(ConfiguredNode):
                                   **self.scan_options)
         except Exception as error:  # last resort: nothing a driver sends may kill the node and leave v standing
             report = ScanReport(0, 0.0, 0.0, False, f"unreadable scan: {type(error).__name__}: {error}")
-        decision = self.supervisor.decide(
-            now, report,
-            lambda pose, goal: self.policy.act(ranges, *geometry, pose=pose, goal=goal, stamp=now, **self.scan_options))
+        decision = self.supervisor.decide(now, report, lambda pose, goal: self.policy.act(
+            ranges, *geometry, pose=pose, goal=goal, stamp=self.policy_stamp(msg, received), **self.scan_options))
         self.send(decision)
+
+    def policy_stamp(self, msg: LaserScan, received: float) -> float:
+        """``history_time`` of this scan; the first fallback of each kind is logged (staleness is judged on
+        receive times all the same)."""
+        stamp = stamp_seconds(msg)
+        tolerance = self.supervisor.config.stale_timeout
+        used, reason = history_time(stamp, received, tolerance)
+        if reason == "unset":
+            self.log_once(reason, "scans carry no header.stamp: the policy history is sampled on receive time")
+        elif reason == "far":
+            self.log_once(reason, f"scan header.stamp is {stamp - received:+.3f} s off the node clock (more than "
+                                  f"stale_timeout={tolerance:g} s): the policy history is sampled on receive "
+                                  "time for such scans (logged once)")
+        return used
 
     def on_watchdog(self) -> None:
         decision = self.supervisor.watchdog(self.now())
