@@ -31,6 +31,9 @@ from iltd3_nav.sim.robot import ActionLimits
 
 REAR_HALF_ANGLE = math.radians(30.0)
 """Beams within this angle of straight back count as seeing behind the robot (needed to reverse)."""
+SAME_GOAL_DISTANCE = 0.05
+"""m (at most half the goal tolerance): a goal this close to the one being pursued, in the same frame, is the
+same goal; sending it again changes nothing (RViz double clicks, goal publishers that repeat at 1 Hz)."""
 STRAIGHT_CURVATURE = 1e-9
 """1/m: a commanded arc flatter than this (radius above 1e9 m) is checked as a straight corridor."""
 
@@ -267,6 +270,7 @@ class Supervisor:
     def __init__(self, config: SafetyConfig) -> None:
         self.config = config
         self.goal: tuple[float, float] | None = None
+        self._goal_frame = ""
         self._reached = False
         self._pose: tuple[float, float, float] | None = None
         self._odom_time = -math.inf
@@ -276,12 +280,25 @@ class Supervisor:
         self._command = (0.0, 0.0, -math.inf)  # v, w, time of the last command sent
 
     # --- inputs -------------------------------------------------------------------------------------
-    def set_goal(self, x: float, y: float) -> None:
-        """Start (or restart) navigating to (x, y) in the odometry frame."""
+    def set_goal(self, x: float, y: float, frame: str = "") -> bool:
+        """Start (or restart) navigating to (x, y) in the odometry frame; True when that began a new episode.
+
+        The goal being pursued again (same ``frame``, within ``SAME_GOAL_DISTANCE``) changes nothing and
+        returns False; so does the goal just reached while the robot is still within ``goal_tolerance``
+        (it would be reached at once). The reached goal sent again once the robot is farther away (pushed,
+        drifted) restarts, so a goal publisher that repeats its goal brings the robot back.
+        """
         if not (math.isfinite(x) and math.isfinite(y)):
             raise ValueError(f"goal must be finite, got ({x}, {y})")
+        if self.goal is not None and frame == self._goal_frame and math.hypot(
+                x - self.goal[0], y - self.goal[1]) <= min(SAME_GOAL_DISTANCE, 0.5 * self.config.goal_tolerance):
+            distance = self.distance
+            if not self._reached or (distance is not None and distance <= self.config.goal_tolerance):
+                return False
         self.goal = (float(x), float(y))
+        self._goal_frame = frame
         self._reached = False
+        return True
 
     def cancel(self) -> None:
         self.goal = None

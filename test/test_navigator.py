@@ -436,6 +436,44 @@ def test_policy_history_is_sampled_on_the_scan_stamp(navigator, mode):
     assert recorder.sent
 
 
+def goal_message(x: float, y: float, frame: str = "odom") -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.frame_id = frame
+    msg.pose.position.x, msg.pose.position.y = x, y
+    return msg
+
+
+class CountingPolicy:
+    """The node's policy, counting the node's reset() calls (the runtime's own resets stay inside it)."""
+
+    def __init__(self, policy) -> None:
+        self.policy, self.resets = policy, 0
+
+    def reset(self) -> None:
+        self.resets += 1
+        self.policy.reset()
+
+    def __getattr__(self, name):
+        return getattr(self.policy, name)
+
+
+def test_a_repeated_goal_keeps_the_episode_and_a_different_one_restarts(navigator):
+    node, recorder = navigator(trust_goal_frame=True)
+    node.policy = policy = CountingPolicy(node.policy)
+    node.on_goal(goal_message(2.0, 1.0))
+    for _ in range(3):
+        node.on_odom(odom_message())
+        node.on_scan(scan_message())
+        node.on_goal(goal_message(2.0, 1.0))  # a goal publisher repeating itself; an RViz double click
+        node.on_goal(goal_message(2.01, 1.0))
+    assert policy.resets == 1 and node.supervisor.goal == (2.0, 1.0)
+    assert node.supervisor.status()["state"] == "navigating" and len(recorder.sent) == 3
+    node.on_goal(goal_message(2.5, 1.0))
+    assert policy.resets == 2 and node.supervisor.goal == (2.5, 1.0)
+    node.on_goal(goal_message(2.5, 1.0, frame="map"))  # another frame is another goal
+    assert policy.resets == 3
+
+
 def test_inputs_are_ignored_while_the_sim_clock_reads_zero(navigator):
     """use_sim_time without /clock: every input would arrive at t = 0 and look fresh forever (the watchdog
     timer does not run either), so a lidar that died would leave the last command standing."""

@@ -259,6 +259,39 @@ def test_goal_reached_is_sticky_until_a_new_goal():
     assert sup.decide(0.1, CLEAR, FULL_SPEED).state == State.NAVIGATING
 
 
+def test_the_same_goal_again_is_a_no_op_while_pursued():
+    sup = navigating(SafetyConfig(goal_tolerance=0.3))  # goal (5, 0), frame ""
+    sup.decide(0.0, CLEAR, FULL_SPEED)
+    assert not sup.set_goal(5.0, 0.0) and not sup.set_goal(5.03, -0.02)  # republished, double-clicked
+    assert sup.goal == (5.0, 0.0)
+    assert sup.set_goal(5.1, 0.0) and sup.goal == (5.1, 0.0)  # a different goal restarts
+    assert sup.set_goal(5.1, 0.0, frame="map")  # so does one in another frame
+    assert not sup.set_goal(5.1, 0.0, frame="map")
+    blocked = ScanReport(360, ahead=0.1, behind=math.inf, sees_behind=True)
+    assert sup.decide(0.0, blocked, FULL_SPEED).state == State.BLOCKED
+    assert not sup.set_goal(5.1, 0.0, frame="map")  # whatever the state while the goal is active
+    sup.cancel()
+    assert sup.set_goal(5.1, 0.0, frame="map")  # after a cancel it is a new goal
+
+
+def test_the_reached_goal_again_restarts_only_once_the_robot_is_away():
+    sup = navigating(SafetyConfig(goal_tolerance=0.3))
+    sup.on_odometry(0.0, 4.8, 0.0, 0.0)
+    assert sup.decide(0.0, CLEAR, FULL_SPEED).state == State.REACHED
+    assert not sup.set_goal(5.0, 0.0)  # still within the tolerance: it would be reached at once
+    assert sup.decide(0.0, CLEAR, FULL_SPEED).changed is False
+    sup.on_odometry(0.1, 4.0, 0.0, 0.0)  # pushed away
+    sup.on_scan(0.1)
+    assert sup.set_goal(5.0, 0.0)
+    assert sup.decide(0.1, CLEAR, FULL_SPEED).state == State.NAVIGATING
+
+
+def test_same_goal_distance_is_at_most_half_the_goal_tolerance():
+    sup = navigating(SafetyConfig(goal_tolerance=0.04))
+    assert sup.set_goal(5.03, 0.0)  # 3 cm: a different goal when 4 cm counts as reached
+    assert not sup.set_goal(5.04, 0.0)
+
+
 def test_cancel_goes_idle():
     sup = navigating()
     sup.cancel()

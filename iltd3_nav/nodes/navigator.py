@@ -198,7 +198,7 @@ class NavigatorNode(ConfiguredNode):
             self.create_timer(float(self.policy.metadata["control_period"]), self.on_control_timer)
 
         if math.isfinite(get("goal_x")) and math.isfinite(get("goal_y")):
-            self.start_goal(get("goal_x"), get("goal_y"))
+            self.start_goal(get("goal_x"), get("goal_y"), self.odom_frame)
         self.get_logger().info(
             f"model {path} ({self.policy.metadata.get('algorithm', '?')}); limits v in [{limits.v_min:g}, "
             f"{limits.v_max:g}] m/s, |w| <= {limits.w_max:g} rad/s; deciding per {get('control_mode')}")
@@ -253,7 +253,7 @@ class NavigatorNode(ConfiguredNode):
         elif not (math.isfinite(x) and math.isfinite(y)):
             self.get_logger().error(f"goal refused: position ({x}, {y}) is not finite")
         else:
-            self.start_goal(x, y)
+            self.start_goal(x, y, frame)
 
     def on_cancel(self, _msg: Empty) -> None:
         if self.supervisor.goal is not None:
@@ -261,10 +261,12 @@ class NavigatorNode(ConfiguredNode):
         self.supervisor.cancel()
         self.on_watchdog()
 
-    def start_goal(self, x: float, y: float) -> None:
-        self.supervisor.set_goal(x, y)
+    def start_goal(self, x: float, y: float, frame: str) -> None:
+        if not self.supervisor.set_goal(x, y, frame):  # the goal being pursued (or just reached), again
+            self.get_logger().debug(f"goal ({x:.2f}, {y:.2f}) in '{frame}' again: unchanged")
+            return
         self.policy.reset()  # a new goal is a new episode: no history from the last one
-        self.get_logger().info(f"new goal ({x:.2f}, {y:.2f}) in '{self.odom_frame}'")
+        self.get_logger().info(f"new goal ({x:.2f}, {y:.2f}) in '{frame}'")
 
     # --- decisions ----------------------------------------------------------------------------------
     def control(self, msg: LaserScan, received: float, now: float) -> None:
