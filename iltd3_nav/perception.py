@@ -102,11 +102,14 @@ def classify_ranges(
     too_close = np.float32(min(range_min, max_range))
     with np.errstate(invalid="ignore"):
         out = np.minimum(r, np.float32(min(max_range, range_max)))
-        out[~(r >= range_min)] = np.inf  # NaN, -inf, negatives, 0.0 and anything under range_min
+        invalid = ~(r >= range_min)  # NaN, -inf, negatives, 0.0 and anything under range_min
+        any_invalid = invalid.any()  # usually False: then neither patch below needs a pass
+        if any_invalid:
+            out[invalid] = np.inf
         if max_range > range_max or above_max_means == "invalid":  # else the minimum above got these right
             out[r > range_max] = max_range if above_max_means == "no_return" else np.inf
             out[r == np.inf] = max_range
-        if np.isneginf(r).any():
+        if any_invalid and np.isneginf(r).any():  # -inf is invalid, so only then can it occur
             out[r == -np.inf] = too_close
         if zero_means != "invalid":
             out[r == 0.0] = max_range if zero_means == "no_return" else too_close
@@ -167,7 +170,7 @@ def abstract_scan(
     minima[np.isinf(minima)] = invalid
     out = np.full((*r.shape[:-1], sectors), uncovered, dtype=np.float64)
     out[..., covered] = minima
-    return np.clip(out, 0.0, max_range)
+    return out.clip(0.0, max_range, out=out)  # np.clip's own method, without its Python wrapper
 
 
 def goal_features(
@@ -223,11 +226,12 @@ def normalize_observation(
     count = spec.sectors
     if sectors.shape[-1] != count:
         raise ValueError(f"expected {count} sectors, got {sectors.shape[-1]}")
-    # Filled in place: this runs once per decision on the robot, where allocations dominate its cost.
+    # Filled in place: this runs once per decision on the robot, where allocations and per-call overhead
+    # dominate its cost (``.clip`` is the method np.clip dispatches to, minus its Python wrapper).
     out = np.empty((*sectors.shape[:-1], spec.size), dtype=np.float32)
     ranges = out[..., :count]
     np.multiply(sectors, 1.0 / spec.max_range, out=ranges, casting="same_kind")
-    np.clip(ranges, 0.0, 1.0, out=ranges)
-    out[..., count] = np.clip(np.divide(goal_distance, spec.goal_distance_scale), 0.0, 1.0)
+    ranges.clip(0.0, 1.0, out=ranges)
+    out[..., count] = np.divide(goal_distance, spec.goal_distance_scale).clip(0.0, 1.0)
     out[..., count + 1] = np.divide(wrap_angle(goal_angle), math.pi)
     return out
