@@ -26,7 +26,7 @@ class ActionLimits:
 
     def to_si(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(v, w) in m/s and rad/s from normalised actions of shape (..., 2); clips to [-1, 1] first."""
-        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        a = np.asarray(action, dtype=np.float64).clip(-1.0, 1.0)  # the method: np.clip minus its Python wrapper
         v = self.v_min + (a[..., 0] + 1.0) * 0.5 * (self.v_max - self.v_min)
         w = a[..., 1] * self.w_max
         return v, w
