@@ -6,15 +6,22 @@ history entry for that step, as in training, where the simulator observed every 
 decides from the freshest scan: between boundaries it stands in for the open step's entry (tentatively, not
 committed). A lidar slower than 1/T holds its last scan across the boundaries it skipped. A stamp that jumps
 back by more than one period (a replayed bag, a reset sim clock) restarts the history.
+
+The decision step runs in numpy (``NumpyStep``, weights read out of the module at load): the TorchScript module
+stays the file format and the reference (``engine="torchscript"``), but its interpreter costs about 5 us per op,
+about 100 us per IL-TD3 decision, which is the whole ``act`` budget.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import warnings
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import Literal, NamedTuple, Protocol
 
 import numpy as np
 import torch
@@ -68,11 +75,225 @@ def _read(path: Path) -> tuple[torch.jit.ScriptModule, dict]:
     return module, metadata
 
 
-class NavigationPolicy:
-    """A loaded policy with its history; one instance per robot (``reset()`` between goals)."""
+Engine = Literal["numpy", "torchscript"]
+ENGINE_TOLERANCE = 1e-3
+"""Relative and absolute difference from the TorchScript module the numpy step may show on the load-time probe:
+far above float32 rounding (~1e-6 relative), far below what a different computation gives."""
 
-    def __init__(self, module: torch.jit.ScriptModule, metadata: dict, path: Path | None = None) -> None:
+
+class DecisionStep(Protocol):
+    """``StreamingPolicy.forward`` on numpy arrays: (obs, state, step) -> (action, advanced state, Q values)."""
+
+    def initial_state(self) -> np.ndarray: ...
+
+    def __call__(self, obs: np.ndarray, state: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ...
+
+
+class TorchScriptStep:
+    """The exported module itself behind the numpy interface: the reference the numpy step is checked against."""
+
+    def __init__(self, module: torch.jit.ScriptModule) -> None:
         self._module = module
+
+    def initial_state(self) -> np.ndarray:
+        return self._module.initial_state().numpy()
+
+    def __call__(self, obs: np.ndarray, state: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        with torch.inference_mode():
+            action, state, q = self._module(torch.from_numpy(obs), torch.from_numpy(state), step)
+        return action.numpy(), state.numpy(), q.numpy()
+
+
+class Layer(NamedTuple):
+    """One linear layer of an exported head in numpy: ``x @ weight + bias``, then a ReLU if ``relu``."""
+
+    weight: np.ndarray  # (in, out), or (n, in, out) for a batch of heads
+    bias: np.ndarray
+    relu: bool
+
+
+def _layers(head: torch.jit.ScriptModule) -> list[Layer]:
+    """The Linear/ReLU chain of an exported head (``models.mlp``); anything else is refused, never guessed."""
+    layers: list[Layer] = []
+    for child in head.children():
+        kind = child.original_name
+        if kind == "Linear":
+            layers.append(Layer(child.weight.detach().numpy().T.copy(), child.bias.detach().numpy().copy(), False))
+        elif kind == "ReLU" and layers and not layers[-1].relu:
+            layers[-1] = layers[-1]._replace(relu=True)
+        else:
+            raise ValueError(f"exported head has a {kind} layer the numpy decision step does not implement; "
+                             "load the model with engine='torchscript'")
+    if not layers:
+        raise ValueError("exported head has no layers")
+    return layers
+
+
+def _stack(heads: list[list[Layer]]) -> list[Layer]:
+    """Heads of one shape as a batch: weights (n, in, out), biases (n, 1, out); one matmul per layer for all."""
+    return [Layer(np.stack([layer.weight for layer in same]), np.stack([layer.bias for layer in same])[:, None],
+                  same[0].relu) for same in zip(*heads, strict=True)]
+
+
+def _apply(z: np.ndarray, relu: bool, layers: list[Layer]) -> np.ndarray:
+    """Finish a head whose first layer's pre-activation ``z`` the caller computed (fused with the others)."""
+    if relu:
+        np.maximum(z, 0.0, out=z)
+    for weight, bias, after in layers:
+        z = z @ weight
+        z += bias
+        if after:
+            np.maximum(z, 0.0, out=z)
+    return z
+
+
+def _gate_major(cell: torch.jit.ScriptModule) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An LSTM cell's weights as (obs, 4W) input weights, (4, W, W) recurrent weights and the (4W,) bias, gates
+    in the order i, f, o, g with the sigmoid gates' rows halved (sigmoid(z) = 0.5 + 0.5 tanh(z / 2); halving is
+    exact in binary), so one tanh serves all four gates and each gate's slice is contiguous."""
+    w = int(cell.hidden_size)
+    order = np.r_[0:2 * w, 3 * w:4 * w, 2 * w:3 * w]  # PyTorch's i, f, g, o -> i, f, o, g
+    scale = np.r_[np.full(3 * w, 0.5, np.float32), np.ones(w, np.float32)]
+    w_ih, w_hh = (weight.detach().numpy()[order] * scale[:, None] for weight in (cell.weight_ih, cell.weight_hh))
+    bias = (cell.bias_ih + cell.bias_hh).detach().numpy()[order] * scale
+    return w_ih.T, np.ascontiguousarray(w_hh.reshape(4, w, w).transpose(0, 2, 1)), bias
+
+
+class NumpyStep:
+    """``StreamingPolicy.forward`` in float32 numpy, with the weights read out of the scripted module at load.
+
+    Why: TorchScript pays ~5 us per op, ~100 us per IL-TD3 decision; numpy pays ~0.5 us per call, so the step
+    is as few calls as possible, fused at load: every term that reads only the observation (the LSTM's input
+    gates, the obs columns of every head's first layer, all their biases) is one matrix, the terms that read
+    the LSTM summary another, actor heads of one shape run as one batch (``_stack``), and the cell's gates come
+    out gate by gate (``_gate_major``). Same semantics as the module: restart slot ``step % H``, advance all H
+    slots, decide from slot ``max(0, step - H + 1) % H``, execute the highest-Q proposal with a tie going to the
+    first (``argmax``, like ``torch.argmax``). ``__init__`` refuses a module it does not reproduce.
+    """
+
+    def __init__(self, module: torch.jit.ScriptModule) -> None:
+        self.history, self._width = int(module.history), int(module.width)
+        heads = [_layers(head) for head in module.heads.children()]
+        critic = None if module.critic_head is None else _layers(module.critic_head)
+        if critic is None:
+            heads = heads[:1]  # without a critic the first proposal is the action; the others are never used
+        networks = [*heads, *([critic] if critic is not None else [])]
+        # Each network's slice of the fused LSTM state (width 0: feed-forward). The module lists every network,
+        # the actors dropped above included, so the zips below stop at the networks kept.
+        parts = [slice(offset, offset + width) for offset, width in zip(module.offsets, module.widths, strict=False)]
+        obs_dim = networks[0][0].weight.shape[0] - (parts[0].stop - parts[0].start)
+        self._proposals = len(heads), heads[0][-1].weight.shape[1]
+        obs_terms, biases = [], []  # u = obs @ obs_terms + biases: the LSTM gates, then every first layer
+        self._w_hh: np.ndarray | None = None
+        if module.cell is not None:
+            w_ih, self._w_hh, bias = _gate_major(module.cell)
+            obs_terms.append(w_ih)
+            biases.append(bias)
+        self._gates = sum(len(bias) for bias in biases)
+        summary_terms, columns, start = [], [], 0  # columns: each network's first layer in u[_gates:]
+        for network, part in zip(networks, parts, strict=False):
+            weight, bias, _ = network[0]
+            width, out = part.stop - part.start, weight.shape[1]
+            summary_terms.append(np.zeros((self._width, out), np.float32))
+            summary_terms[-1][part] = weight[:width]
+            obs_terms.append(weight[width:width + obs_dim])
+            biases.append(bias)
+            columns.append(slice(start, start + out))
+            start += out
+        self._obs_weight = np.ascontiguousarray(np.concatenate(obs_terms, axis=1), dtype=np.float32)
+        self._obs_bias = np.concatenate(biases).astype(np.float32)
+        # The summary reaches only the recurrent networks' columns (a feed-forward head's terms are all zero).
+        recurrent = [k for k, part in enumerate(parts[:len(networks)]) if part.stop > part.start]
+        first, last = (columns[recurrent[0]].start, columns[recurrent[-1]].stop) if recurrent else (0, 0)
+        self._summary_columns = slice(first, last)
+        self._summary_weight = np.concatenate(summary_terms, axis=1)[:, self._summary_columns].copy()
+
+        def shape(k: int) -> tuple:
+            """What heads must share to run as one batch (their first layers' inputs are already fused)."""
+            return heads[k][0].weight.shape[1], heads[k][0].relu, [(x.weight.shape, x.relu) for x in heads[k][1:]]
+
+        self._groups = []  # runs of actor heads of one shape: first-layer columns, its ReLU, the rest, proposals
+        for _shape, run in itertools.groupby(range(len(heads)), key=shape):
+            members = list(run)
+            self._groups.append((slice(columns[members[0]].start, columns[members[-1]].stop), heads[members[0]][0].relu,
+                                 _stack([heads[k][1:] for k in members]), slice(members[0], members[-1] + 1)))
+        self._critic = None if critic is None else (columns[-1], critic[0].relu, critic[1:])
+        if critic is not None:
+            self._action_weight = np.ascontiguousarray(critic[0].weight[parts[-1].stop - parts[-1].start + obs_dim:])
+        self._check(TorchScriptStep(module), obs_dim)
+
+    def _check(self, reference: TorchScriptStep, obs_dim: int) -> None:
+        """Refuse a module this class does not reproduce (a newer ``StreamingPolicy``?) rather than diverge from
+        it on the robot: both run H + 1 random observations, so every slot restarts and the decided-from slot
+        moves. The action is compared where Q decides clearly (float32 rounding may break a near tie either way)."""
+        ours, theirs = self.initial_state(), reference.initial_state()
+        observations = np.random.default_rng(0).uniform(-1, 1, (self.history + 1, obs_dim)).astype(np.float32)
+        for step, obs in enumerate(observations):
+            (action, ours, q), (expected, theirs, expected_q) = self(obs, ours, step), reference(obs, theirs, step)
+            best = np.sort(expected_q)[-2:]
+            compared = [(ours, theirs), (q, expected_q)]
+            if len(best) < 2 or best[1] - best[0] > ENGINE_TOLERANCE * (1.0 + abs(best[1])):
+                compared.append((action, expected))
+            if any(a.shape != b.shape or not np.allclose(a, b, rtol=ENGINE_TOLERANCE, atol=ENGINE_TOLERANCE)
+                   for a, b in compared):
+                raise ValueError("the numpy decision step does not reproduce this model's TorchScript module; "
+                                 "load the model with engine='torchscript'")
+
+    def initial_state(self) -> np.ndarray:
+        return np.zeros((2, self.history, self._width), np.float32)
+
+    def __call__(self, obs: np.ndarray, state: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        u = obs @ self._obs_weight
+        u += self._obs_bias
+        z = u[self._gates:]  # every head's first-layer pre-activation, summary terms still to add
+        if self._w_hh is not None:
+            history, w = self.history, self._width
+            restart = step % history
+            gates = np.matmul(state[0], self._w_hh)  # (4, H, W): i, f, o, g
+            gates[:, restart] = 0.0  # the restarted slot starts from a zero state
+            gates += u[:self._gates].reshape(4, 1, w)
+            np.tanh(gates, out=gates)
+            sigmoid = gates[:3]
+            sigmoid *= 0.5
+            sigmoid += 0.5
+            i, f, o, g = gates
+            old_c, state = state[1], np.empty_like(state)
+            h, c = state
+            np.multiply(f, old_c, out=c)
+            c[restart] = 0.0
+            c += i * g
+            np.tanh(c, out=h)
+            h *= o
+            z[self._summary_columns] += h[max(0, step - history + 1) % history] @ self._summary_weight
+        actions = np.empty(self._proposals, np.float32)
+        for columns, relu, layers, rows in self._groups:
+            batch = z[columns].reshape(rows.stop - rows.start, 1, -1)
+            np.tanh(_apply(batch, relu, layers).reshape(-1, actions.shape[1]), out=actions[rows])
+        if self._critic is None:
+            return actions[0], state, np.empty(0, np.float32)
+        columns, relu, layers = self._critic
+        q = _apply(z[columns] + actions @ self._action_weight, relu, layers)[:, 0]
+        return actions[int(q.argmax())], state, q
+
+
+STEPS: dict[str, Callable[[torch.jit.ScriptModule], DecisionStep]] = {"numpy": NumpyStep,
+                                                                      "torchscript": TorchScriptStep}
+"""The decision step of each engine."""
+
+
+class NavigationPolicy:
+    """A loaded policy with its history; one instance per robot (``reset()`` between goals).
+
+    ``engine`` runs the decision step: ``numpy`` (``NumpyStep``, the fast path the robot uses) or
+    ``torchscript`` (the exported module itself: the reference, and the way to run a model from a newer
+    exporter whose module the numpy step refuses).
+    """
+
+    def __init__(self, module: torch.jit.ScriptModule, metadata: dict, path: Path | None = None,
+                 engine: Engine = "numpy") -> None:
+        self.engine = engine
+        self._decision: DecisionStep = STEPS[engine](module)
         self.metadata = metadata
         self.path = path
         self.spec = ObservationSpec.from_dict(metadata["observation"])
@@ -84,12 +305,14 @@ class NavigationPolicy:
         self.reset()
 
     @classmethod
-    def load(cls, path: str | Path) -> NavigationPolicy:
+    def load(cls, path: str | Path, engine: Engine = "numpy") -> NavigationPolicy:
         """Load an exported model; raises ``ModelError`` naming the file and the problem."""
+        if engine not in STEPS:
+            raise ValueError(f"unknown engine {engine!r}; expected one of {', '.join(STEPS)}")
         path = Path(path)
         module, metadata = _read(path)
         try:
-            policy = cls(module, metadata, path)
+            policy = cls(module, metadata, path, engine)
             policy.decide(np.zeros(policy.spec.size, dtype=np.float32), 0.0)
         except (KeyError, TypeError, ValueError, RuntimeError) as error:
             raise ModelError(f"{path}: model does not run with its metadata ({error})") from error
@@ -98,11 +321,11 @@ class NavigationPolicy:
 
     def reset(self) -> None:
         """Forget the history (new goal, new episode)."""
-        self._base = self._module.initial_state()  # LSTM states before the open step
-        self._committed: torch.Tensor | None = None  # states after the open step with its opening scan
+        self._base = self._decision.initial_state()  # LSTM states before the open step
+        self._committed: np.ndarray | None = None  # states after the open step with its opening scan
         self._step = -1  # index of the open step; -1: nothing seen yet
         self._opened_at = 0.0
-        self._last_obs: torch.Tensor | None = None
+        self._last_obs: np.ndarray | None = None
         self.last_q = np.empty(0)
 
     def _crossed(self, stamp: float) -> int:
@@ -115,24 +338,23 @@ class NavigationPolicy:
 
     def decide(self, obs: np.ndarray, stamp: float) -> np.ndarray:
         """Normalised action in [-1, 1]^2 for a normalised observation (spec.size,) taken at ``stamp`` (s)."""
-        x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
-        with torch.inference_mode():
-            crossed = self._crossed(stamp)
-            if crossed and self._committed is not None:
-                # Close the open step with its opening scan, hold the last scan over skipped boundaries
-                # (only the last H matter: every slot restarts within H steps), then open the new step.
-                base, held = self._committed, self._last_obs
-                for step in range(max(self._step + 1, self._step + crossed - self.history), self._step + crossed):
-                    _, base, _ = self._module(held, base, step)
-                self._base = base
-                self._step += crossed
-                self._opened_at = stamp if crossed > self.history else self._opened_at + crossed * self.period
-            action, state, q = self._module(x, self._base, self._step)
-            if crossed:
-                self._committed = state
+        x = np.ascontiguousarray(obs, dtype=np.float32)
+        crossed = self._crossed(stamp)
+        if crossed and self._committed is not None:
+            # Close the open step with its opening scan, hold the last scan over skipped boundaries
+            # (only the last H matter: every slot restarts within H steps), then open the new step.
+            base, held = self._committed, self._last_obs
+            for step in range(max(self._step + 1, self._step + crossed - self.history), self._step + crossed):
+                _, base, _ = self._decision(held, base, step)
+            self._base = base
+            self._step += crossed
+            self._opened_at = stamp if crossed > self.history else self._opened_at + crossed * self.period
+        action, state, q = self._decision(x, self._base, self._step)
+        if crossed:
+            self._committed = state
         self._last_obs = x
-        self.last_q = q.numpy()
-        return action.numpy()
+        self.last_q = q
+        return action
 
     def act(
         self,

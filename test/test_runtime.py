@@ -8,10 +8,24 @@ import zipfile
 import numpy as np
 import pytest
 import torch
-from test_export import SMALL, il_td3_networks, observations, reference_decisions
+from test_export import SMALL, SMALL_FF, il_td3_networks, observations, reference_decisions
 
 from iltd3_nav.export import export_policy, export_random_policy
-from iltd3_nav.runtime import ModelError, NavigationPolicy
+from iltd3_nav.models import Actor, Critic, NetworkConfig
+from iltd3_nav.runtime import ModelError, NavigationPolicy, NumpyStep, TorchScriptStep
+
+ENGINE_ATOL = 1e-5
+"""How close the numpy decision step must stay to the TorchScript module (float32 sums in another order)."""
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """As the navigator runs: on this shared 2-core machine a second intra-op thread makes the long
+    TorchScript reference streams below several times slower."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")
@@ -108,3 +122,86 @@ def test_a_copied_model_still_loads(tmp_path):
     good = export_random_policy(tmp_path / "good.pt")
     shutil.copy(good, tmp_path / "copy.pt")
     assert NavigationPolicy.load(tmp_path / "copy.pt").metadata["algorithm"] == "il-td3"
+
+
+def assert_same_decision(action: np.ndarray, q: np.ndarray, expected_action: np.ndarray,
+                         expected_q: np.ndarray) -> None:
+    """Same Q and action; where the reference's best two Q are closer than float32 rounding can resolve,
+    either proposal is a correct answer, so the action is compared only where Q decides clearly."""
+    np.testing.assert_allclose(q, expected_q, rtol=0, atol=ENGINE_ATOL)
+    best = np.sort(expected_q)
+    if len(best) < 2 or best[-1] - best[-2] > 10 * ENGINE_ATOL:
+        np.testing.assert_allclose(action, expected_action, rtol=0, atol=ENGINE_ATOL)
+
+
+def assert_numpy_step_matches(path, steps: int = 2000) -> set[int]:
+    """Feed both steps the same long random stream, each its own state; returns the proposals executed."""
+    module = torch.jit.load(str(path))
+    ours, reference = NumpyStep(module), TorchScriptStep(module)
+    state, reference_state = ours.initial_state(), reference.initial_state()
+    chosen = set()
+    for step, obs in enumerate(observations(steps, seed=11)):
+        (action, state, q), (expected_action, reference_state, expected_q) = (
+            ours(obs, state, step), reference(obs, reference_state, step))
+        np.testing.assert_allclose(state, reference_state, rtol=0, atol=ENGINE_ATOL)
+        assert_same_decision(action, q, expected_action, expected_q)
+        if len(expected_q):
+            chosen.add(int(np.argmax(expected_q)))
+    return chosen
+
+
+@pytest.mark.parametrize("algorithm", ["td3", "td3-lstm", "il-td3"])
+def test_numpy_step_matches_the_torchscript_module(tmp_path, algorithm):
+    chosen = assert_numpy_step_matches(export_random_policy(tmp_path / "p.pt", algorithm=algorithm, seed=7))
+    assert chosen == ({0, 1} if algorithm == "il-td3" else set())
+
+
+def test_numpy_step_matches_any_mix_of_proposers(tmp_path):
+    """Recurrent and feed-forward actors of several depths in any order, a feed-forward critic, and actors
+    without a critic (only the first one acts): whatever ``StreamingPolicy`` the exporter can write."""
+    torch.manual_seed(2)
+    shallow = NetworkConfig(hidden=(24,))
+    actors = [Actor(SMALL_FF), Actor(SMALL), Actor(shallow), Actor(SMALL)]
+    mixed = export_policy(tmp_path / "mixed.pt", algorithm="il-td3", actors=actors, critic=Critic(SMALL_FF),
+                          network=SMALL)
+    assert assert_numpy_step_matches(mixed, steps=1000) == {0, 1, 2, 3}
+    recurrent_il = export_policy(tmp_path / "recurrent-il.pt", algorithm="il-td3", actors=actors[1::2][::-1],
+                                 critic=Critic(SMALL), network=SMALL)
+    assert assert_numpy_step_matches(recurrent_il, steps=1000) == {0, 1}
+    for name, proposers in (("ff-first.pt", actors[:2]), ("recurrent-first.pt", actors[1:3])):
+        assert_numpy_step_matches(export_policy(tmp_path / name, algorithm="il", actors=proposers, critic=None,
+                                                network=SMALL), steps=200)
+
+
+def test_the_engines_agree_through_the_history_bookkeeping(tmp_path):
+    """40 Hz, 5 Hz and skipped steps, jitter, a gap longer than H periods and backward clock jumps."""
+    path = export_random_policy(tmp_path / "p.pt", seed=3)
+    ours, reference = NavigationPolicy.load(path), NavigationPolicy.load(path, engine="torchscript")
+    assert (ours.engine, reference.engine) == ("numpy", "torchscript")
+    rng = np.random.default_rng(4)
+    stamp = 0.0
+    for obs in observations(2000, seed=5):
+        stamp += rng.choice([0.025, 0.1, 0.102, 0.2, 0.55, -1.0], p=[0.4, 0.3, 0.1, 0.1, 0.05, 0.05])
+        action, expected_action = ours.decide(obs, stamp), reference.decide(obs, stamp)
+        assert_same_decision(action, ours.last_q, expected_action, reference.last_q)
+
+
+def test_a_q_tie_executes_the_first_proposal(tmp_path):
+    actors, critic = il_td3_networks(seed=8)
+    with torch.no_grad():
+        critic.head[0].weight[:, -2:] = 0.0  # Q no longer depends on the action: every decision is a tie
+    policy = NavigationPolicy.load(export_policy(tmp_path / "p.pt", algorithm="il-td3", actors=actors,
+                                                 critic=critic, network=SMALL))
+    obs = observations(10, seed=9)
+    got = np.stack([policy.decide(o, 0.1 * t) for t, o in enumerate(obs)])
+    assert np.all(policy.last_q[0] == policy.last_q[1])
+    np.testing.assert_allclose(got, reference_decisions(actors[:1], None, obs, SMALL.history), atol=1e-6)
+
+
+def test_a_head_the_numpy_step_does_not_implement_needs_the_torchscript_engine(tmp_path):
+    actors, critic = il_td3_networks(seed=1)
+    actors[0].head.append(torch.nn.Tanh())
+    path = export_policy(tmp_path / "p.pt", algorithm="il-td3", actors=actors, critic=critic, network=SMALL)
+    with pytest.raises(ModelError, match=r"Tanh layer.*engine='torchscript'"):
+        NavigationPolicy.load(path)
+    assert NavigationPolicy.load(path, engine="torchscript").decide(observations(1)[0], 0.0).shape == (2,)
