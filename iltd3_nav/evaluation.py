@@ -5,7 +5,7 @@ A ``Controller`` sees a ``VecNavEnv`` batch: ``reset(env)`` before the episodes 
 through ``PolicyController``, the raw scans and odometry exactly as on a robot); the expert reads the env's
 ground truth; DWA reads the raw scans and odometry.
 
-``iltd3 evaluate --model models/iltd3.pt`` (or ``--baseline expert|dwa``) runs the test world's 50 fixed runs.
+``iltd3 evaluate --model models/iltd3.pt`` (or ``--baseline expert|teacher|dwa``) runs the test world's 50 fixed runs.
 """
 
 from __future__ import annotations
@@ -96,18 +96,22 @@ class PolicyController:
 
 
 def make_controller(baseline: str | None = None, model: str | Path | None = None) -> Controller:
-    """The controller a CLI asked for: an exported model file, or the ``expert`` / ``dwa`` baseline."""
+    """The controller a CLI asked for: an exported model file, or the ``expert`` / ``teacher`` / ``dwa`` baseline."""
     if model is not None:
         return PolicyController(model)
     if baseline == "expert":
         from iltd3_nav.sim.expert import ExpertController
 
         return ExpertController()
+    if baseline == "teacher":
+        from iltd3_nav.sim.expert import teaching_expert
+
+        return teaching_expert()
     if baseline == "dwa":
         from iltd3_nav.sim.dwa import DWAController
 
         return DWAController()
-    raise EvaluationError(f"unknown baseline {baseline!r}: use expert or dwa, or --model PATH")
+    raise EvaluationError(f"unknown baseline {baseline!r}: use expert, teacher or dwa, or --model PATH")
 
 
 def run_episodes(controller: Controller, world: World | str, runs: list[int], *, beams: int = 1800,
@@ -174,7 +178,8 @@ def main(argv: list[str]) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     who = parser.add_mutually_exclusive_group(required=True)
     who.add_argument("--model", type=Path, help="exported policy file (iltd3 export), e.g. models/iltd3.pt")
-    who.add_argument("--baseline", choices=("expert", "dwa"), help="built-in controller instead of a model")
+    who.add_argument("--baseline", choices=("expert", "teacher", "dwa"),
+                     help="built-in controller instead of a model (teacher: the expert that labels IL data)")
     parser.add_argument("--world", default="test", help="world name or YAML path (default: test)")
     parser.add_argument("--episodes", type=int, default=50, help="episodes; fixed runs in order (default: 50)")
     parser.add_argument("--beams", type=int, default=1800, help="lidar beams over 360 deg (default: 1800)")

@@ -31,7 +31,7 @@ from iltd3_nav.export import export_checkpoint, git_revision
 from iltd3_nav.training import RunConfig, Trainer
 
 LABELS = {"il": "IL", "ddpg": "DDPG", "td3": "TD3", "td3-lstm": "TD3-LSTM", "il-td3": "IL-TD3",
-          "dwa": "DWA (classical)", "expert": "Expert (privileged)"}
+          "dwa": "DWA (classical)", "expert": "Expert (privileged)", "teacher": "Teacher (privileged, labels IL)"}
 METRICS = ("success_rate", "avg_time_s", "avg_reward", "collisions", "timeouts")
 
 
@@ -146,7 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="wall-clock cap per training run (0: none); a capped run is resumed next time")
     parser.add_argument("--eval-episodes", type=int, default=50, help="test runs per evaluation")
     parser.add_argument("--beams", type=int, default=1800, help="evaluation lidar beams")
-    parser.add_argument("--baselines", nargs="*", choices=("expert", "dwa"), default=["dwa", "expert"])
+    parser.add_argument("--baselines", nargs="*", choices=("expert", "teacher", "dwa"),
+                        default=["dwa", "expert", "teacher"])
     parser.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="run folders")
     parser.add_argument("--out", type=Path, default=Path("results"), help="where the tables and figures go")
     parser.add_argument("--no-progress", dest="progress", action="store_false")

@@ -5,7 +5,7 @@ import numpy as np
 from iltd3_nav.evaluation import Controller, run_episodes
 from iltd3_nav.sim import Run, VecNavEnv
 from iltd3_nav.sim.dwa import DWAController
-from iltd3_nav.sim.expert import CostField, ExpertController
+from iltd3_nav.sim.expert import CostField, ExpertController, teaching_expert
 from iltd3_nav.sim.world import load_world, world_from_dict
 
 ROOM = world_from_dict({"name": "room", "bounds": [0, 0, 8, 8], "time_limit": 40.0,
@@ -53,3 +53,24 @@ def test_dwa_avoids_the_box_using_only_the_scan():
     assert env.outcome[0] == "reached"
     world = load_world("test")
     assert run_episodes(DWAController(), world, [0], beams=360)[0].outcome in ("reached", "timeout", "collision")
+
+
+def test_the_teachers_label_depends_on_the_state_alone():
+    env = VecNavEnv("train-3", 4, beams=90, seed=1)
+    obs, _ = env.reset(seed=1)
+    for controller, memoryless in ((teaching_expert(), True), (ExpertController(), False)):
+        controller.reset(env)
+        first = controller.act(obs, env)
+        controller.expert._previous = np.tile([0.5, -1.0], (4, 1))  # as if the robot had just turned hard right
+        second = controller.act(obs, env)
+        assert np.array_equal(first, second) == memoryless
+
+
+def test_the_teacher_keeps_wider_of_static_obstacles_than_the_expert():
+    world = load_world("train-1")
+    clearance = {}
+    for name, controller in (("teacher", teaching_expert()), ("expert", ExpertController())):
+        trajectories = run_episodes(controller, world, list(range(6)), beams=90, seed=3)
+        assert sum(t.outcome == "reached" for t in trajectories) >= 5, name
+        clearance[name] = min(t.min_clearance for t in trajectories)
+    assert clearance["teacher"] > 0.15 > clearance["expert"]

@@ -12,6 +12,9 @@ limits. Two layers:
    of the moving discs' predicted positions (the simulator's ground truth: loops followed ahead), penalises
    time spent in the stretch a disc will sweep (discs ignore the robot), and picks the one ending lowest on the
    field. When every command is unsafe it takes the one that keeps the widest gap.
+
+Two configurations: the default drives like a careful teleoperator (smooth, close to obstacles; the baseline
+of the results table); ``teaching_expert()`` labels demonstrations for imitation learning (see there).
 """
 
 from __future__ import annotations
@@ -95,7 +98,7 @@ class Expert:
     def __init__(self, world: World, radius: float = 0.2, limits: ActionLimits | None = None, *,
                  horizon: float = 3.0, rollout_steps: int = 20, static_margin: float = 0.06,
                  moving_margin: float = 0.15, comfort: float = 0.6, lookahead: float = 0.5,
-                 dt: float = 0.1) -> None:
+                 dt: float = 0.1, smooth: bool = True) -> None:
         self.world = world
         self.limits = limits or ActionLimits()
         self.field = CostField(world, radius)
@@ -103,8 +106,12 @@ class Expert:
         self.commands = command_fan(self.limits.v_max, self.limits.w_max, 6, 11, self.limits.v_min)
         self.static_margin, self.moving_margin = static_margin, moving_margin
         self.comfort, self.lookahead = comfort, lookahead
-        # per-step command change a careful teleoperator makes: 0.2 m/s and 0.8 rad/s (at dt = 0.1 s)
+        # per-step command change a careful teleoperator makes: 0.2 m/s and 0.8 rad/s (at dt = 0.1 s);
+        # not smooth: any command each step, and no memory of the previous one
+        self.smooth = smooth
         self.max_change = np.array([0.4 * self.limits.v_max, 0.8 * self.limits.w_max]) * (dt / 0.1)
+        if not smooth:
+            self.max_change = np.array([np.inf, np.inf])
         self.dt = dt
         self._fields = np.zeros((0, *self.field.shape))
         self._goals = np.zeros((0, 2))
@@ -138,6 +145,8 @@ class Expert:
         """(v, w) in SI per env from true pose (E, 3), goal (E, 2), robot radius (E,) and the moving discs'
         predicted positions ``tracks`` (E, T + 1, M, 2) at ``track_times``."""
         self._refresh(goal)
+        if not self.smooth:
+            self._previous[:] = 0.0
         pose = np.asarray(pose, dtype=np.float64)
         e = len(pose)
         k = len(self.commands)
@@ -184,9 +193,8 @@ class Expert:
 class ExpertController:
     """The expert as an evaluation Controller: reads the env's ground truth, returns normalised actions."""
 
-    name = "expert"
-
-    def __init__(self, **expert_kwargs) -> None:
+    def __init__(self, name: str = "expert", **expert_kwargs) -> None:
+        self.name = name
         self.expert_kwargs = expert_kwargs
         self.expert: Expert | None = None
 
@@ -201,3 +209,16 @@ class ExpertController:
         tracks = env.predict_obstacles(self.expert.track_times)
         v, w = self.expert.command(env.pose, env.goal, env.radius, tracks, env.obstacle_radii)
         return env.robot.limits.to_normalized(v, w)
+
+
+def teaching_expert() -> ExpertController:
+    """The expert configured to label demonstrations for behaviour cloning (IL, IL-TD3, DAgger rounds).
+
+    Why not the default expert: a clone of it collided in most episodes even on the sparse static world it was
+    cloned on. Two reasons, both measured: (1) its command is chosen within a window around its *previous*
+    command, which the policy never observes (and during DAgger the clone, not the expert, drove that previous
+    step), so the label is not a function of the state; (2) it passes obstacles 0.06 m apart, so a clone's small
+    error is a collision. The teacher therefore chooses freely each step (``smooth=False``: the label is a
+    function of the state and ground truth alone) and keeps 0.25 m from static obstacles (``comfort`` 1 m).
+    """
+    return ExpertController(name="teacher", static_margin=0.25, comfort=1.0, smooth=False)
