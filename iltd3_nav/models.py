@@ -83,6 +83,7 @@ class Actor(nn.Module):
 
     def __init__(self, config: NetworkConfig) -> None:
         super().__init__()
+        self.config = config
         self.encoder = HistoryEncoder(config.obs_dim, config.lstm_hidden) if config.recurrent else None
         self.head = mlp([config.obs_dim + config.lstm_hidden, *config.hidden, config.act_dim])
 

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from iltd3_nav.agents.bc import actor_driver, collect_demonstrations, train_bc
+from iltd3_nav.agents.bc import Demonstrations, actor_driver, collect_demonstrations, train_bc
 from iltd3_nav.agents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from iltd3_nav.agents.config import ALGORITHMS, AgentConfig, network_configs
 from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer
@@ -86,9 +86,10 @@ def make_env(world: str, run: RunConfig, seed: int):
 
 
 def make_expert():
-    from iltd3_nav.sim.expert import ExpertController
+    """The demonstrator and DAgger labeller (``iltd3_nav.sim.expert.teaching_expert`` says why not the default)."""
+    from iltd3_nav.sim.expert import teaching_expert
 
-    return ExpertController()
+    return teaching_expert()
 
 
 @dataclass
@@ -156,12 +157,13 @@ def bag_demonstrations(bags: tuple[str, ...], progress: bool) -> tuple[np.ndarra
                                           "pairs": len(dataset.obs), "episodes": episodes}
 
 
-def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> Actor:
-    """Clone the demonstrations. From ``run.bags`` when given; else on every training world: round 0 the expert
-    drives (with DART noise), then ``dagger_rounds`` rounds in which the clone drives and the expert labels;
-    each round refits on all data.
-    Writes bc.csv (epoch losses per round) and demonstrations.json (pairs, expert/clone outcomes per round)."""
+def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> tuple[Actor, list[Demonstrations]]:
+    """Clone the demonstrations. From ``run.bags`` when given; else on every training world: round 0 the teacher
+    drives (with DART noise), then ``dagger_rounds`` rounds in which the clone drives and the teacher labels;
+    each round refits on all data. Returns the clone and the simulator demonstrations (none from bags).
+    Writes bc.csv (epoch losses per round) and demonstrations.json (pairs, teacher/clone outcomes per round)."""
     states, actions, rounds, losses = [], [], [], []
+    recorded: list[Demonstrations] = []
     actor: Actor | None = None
     if run.bags:
         s, a, summary = bag_demonstrations(run.bags, progress)
@@ -173,16 +175,17 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> A
             seed = run.seed * 1000 + 100 * round_ + k
             demos = collect_demonstrations(
                 make_expert(), make_env(world, run, seed=seed), max(1, run.demo_steps // len(run.worlds)),
-                driver=None if actor is None else actor_driver(actor),
+                driver=None if actor is None else actor_driver(actor, run.num_envs),
                 execute_noise=run.execute_noise if actor is None else 0.0, seed=seed, progress=progress)
             s, a = demos.pairs()
             states.append(s)
             actions.append(a)
+            recorded.append(demos)
             outcomes += demos.outcomes
         actor, round_losses = train_bc(np.concatenate(states), np.concatenate(actions), agent, seed=run.seed,
                                        progress=progress)
         losses += [(round_, epoch, loss) for epoch, loss in enumerate(round_losses)]
-        rounds.append({"round": round_, "driver": "expert" if round_ == 0 else "clone",
+        rounds.append({"round": round_, "driver": "teacher" if round_ == 0 else "clone",
                        "pairs": int(sum(len(x) for x in states)),
                        "outcomes": {o: outcomes.count(o) for o in sorted(set(outcomes))}})
     with (out / "bc.csv").open("w", newline="") as f:
@@ -191,7 +194,7 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> A
         writer.writerows(losses)
     (out / "demonstrations.json").write_text(json.dumps(
         {"pairs": rounds[-1]["pairs"], "rounds": rounds}, indent=2))
-    return actor
+    return actor, recorded
 
 
 class Trainer:
@@ -256,7 +259,10 @@ class Trainer:
     def train(self) -> Path:
         start = time.monotonic() - self.counters["wall_s"]
         if self.agent.algorithm in ("il", "il-td3") and not self.counters["il_done"]:
-            self.il_actor = train_il(self.run, self.agent, self.out, self.progress)
+            self.il_actor, demonstrations = train_il(self.run, self.agent, self.out, self.progress)
+            if self.agent.algorithm == "il-td3" and self.agent.warm_start and demonstrations:
+                self._make_learner()
+                self._warm_start(demonstrations)
             self.counters["il_done"] = True
             self.counters["wall_s"] = time.monotonic() - start
             self.checkpoint()
@@ -275,12 +281,25 @@ class Trainer:
         self.buffer = ReplayBuffer(self.run.num_envs, self.agent.buffer_size, self.nets["actor"].obs_dim,
                                    self.nets["actor"].act_dim, self.agent.window, seed=self.run.seed)
 
+    def _warm_start(self, demonstrations: list[Demonstrations]) -> None:
+        """IL-TD3's warm start: clone the TD3-LSTM actor on the demonstrations' windows, fill the buffer."""
+        windows = [d.windows(self.agent.window) for d in demonstrations]
+        actor, losses = train_bc(np.concatenate([w[0] for w in windows]),
+                                 np.concatenate([d.pairs()[1] for d in demonstrations]), self.agent,
+                                 seed=self.run.seed, progress=self.progress, network=self.nets["actor"],
+                                 valid=np.concatenate([w[1] for w in windows]))
+        self.learner.warm_start(actor)
+        for demos in demonstrations:
+            demos.fill(self.buffer)
+        with (self.out / "bc.csv").open("a", newline="") as f:
+            csv.writer(f).writerows(("warm-start", epoch, loss) for epoch, loss in enumerate(losses))
+
     def _warmup_action(self, seq: torch.Tensor, valid: torch.Tensor) -> np.ndarray:
         """Before learning starts: IL-TD3 follows its IL actor (+ noise), the others act uniformly at random."""
         if self.il_actor is None:
             return self.rng.uniform(-1.0, 1.0, (len(seq), 2)).astype(np.float32)
         with torch.no_grad():
-            action = self.il_actor(seq[:, -1:], valid[:, -1:]).numpy()
+            action = self.il_actor(seq, valid).numpy()
         noise = self.rng.normal(0.0, self.agent.exploration_noise, action.shape)
         return np.clip(action + noise, -1.0, 1.0).astype(np.float32)
 
@@ -396,11 +415,15 @@ def build_parser() -> argparse.ArgumentParser:
                         ("lstm_hidden", "LSTM width"), ("reward_scale", "reward multiplier for the critics"),
                         ("learning_starts", "transitions before the first update"),
                         ("updates_per_step", "gradient updates per transition"),
+                        ("critic_warmup", "il-td3 warm start: critic-only updates before the first actor update"),
                         ("bc_epochs", "behaviour-cloning epochs"), ("bc_lr", "behaviour-cloning learning rate")):
         value = getattr(defaults, name)
         hyper.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value, help=help_)
     hyper.add_argument("--hidden", type=int, nargs="+", default=list(defaults.hidden),
                        help="hidden layer widths of every MLP")
+    hyper.add_argument("--no-warm-start", dest="warm_start", action="store_false",
+                       help="il-td3: start the TD3-LSTM actor untrained and the replay buffer empty (the paper's "
+                            "plain IL-TD3) instead of from the demonstrations")
     return parser
 
 

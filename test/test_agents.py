@@ -5,7 +5,7 @@ import pytest
 import torch
 from torch import nn
 
-from iltd3_nav.agents.bc import train_bc
+from iltd3_nav.agents.bc import Demonstrations, actor_driver, train_bc
 from iltd3_nav.agents.config import AgentConfig
 from iltd3_nav.agents.replay import Batch, HistoryWindow, ReplayBuffer
 from iltd3_nav.agents.td3 import ActorCritic
@@ -169,3 +169,86 @@ def test_behaviour_cloning_fits_a_known_policy():
     predicted = actor(torch.as_tensor(held_out)[:, None], torch.ones(500, 1, dtype=torch.bool)).detach().numpy()
     truth = np.tanh(held_out[:, :2] * 1.5 - held_out[:, 36:38])
     assert np.abs(predicted - truth).mean() < 0.1
+
+
+def demonstrations(steps: int = 12, envs: int = 2, episode_length: int = 5, seed: int = 0) -> Demonstrations:
+    """Random demonstrations whose episodes end every ``episode_length`` steps (env 1 offset by 2)."""
+    rng = np.random.default_rng(seed)
+    episode_step = (np.arange(steps)[:, None] + 2 * np.arange(envs)) % episode_length
+    obs = rng.uniform(-1, 1, (steps, envs, 38)).astype(np.float32)
+    action = rng.uniform(-1, 1, (steps, envs, 2)).astype(np.float32)
+    return Demonstrations(obs=obs, action=action, executed=np.clip(action + 0.1, -1, 1), reward=rng.normal(
+        size=(steps, envs)), next_obs=obs + 0.5, terminated=episode_step == episode_length - 1,
+        episode_step=episode_step, outcomes=[])
+
+
+def test_demonstration_windows_are_what_the_actor_sees_while_acting():
+    demos = demonstrations()
+    seq, valid = demos.windows(3)
+    window = HistoryWindow(num_envs=2, history=3, obs_dim=38)
+    for t in range(len(demos.obs)):
+        window.push(demos.obs[t], demos.episode_step[t] == 0)
+        rows = slice(2 * t, 2 * t + 2)  # pairs() order: step-major, then env
+        np.testing.assert_array_equal(valid[rows], window.valid)
+        np.testing.assert_array_equal(seq[rows][valid[rows]], window.seq[window.valid])
+    assert valid[:, -1].all() and not valid[:2, :2].any()
+
+
+def test_demonstrations_fill_the_replay_buffer_in_order():
+    demos = demonstrations()
+    buffer = ReplayBuffer(2, 100, 38, 2, history=3)
+    demos.fill(buffer)
+    assert len(buffer) == demos.obs.shape[0] * 2
+    env, pos = np.repeat([0, 1], 12), np.tile(np.arange(12), 2)
+    seq, valid, _ = buffer.windows(env, pos)
+    expected_seq, expected_valid = demos.windows(3)
+    order = pos * 2 + env
+    np.testing.assert_array_equal(valid, expected_valid[order])
+    np.testing.assert_array_equal(seq[valid], expected_seq[order][expected_valid[order]])
+    np.testing.assert_array_equal(buffer.action[env, pos], demos.executed[pos, env])
+
+
+def test_warm_start_copies_the_actor_and_holds_it_while_the_critics_warm_up():
+    torch.manual_seed(0)
+    config = AgentConfig(algorithm="il-td3", batch_size=8, critic_warmup=6, **SMALL)
+    agent = ActorCritic(config, il_actor=Actor(NetworkConfig(hidden=(32, 32))))
+    clone = Actor(agent.network_configs["actor"])
+    agent.warm_start(clone)
+    seq, valid = torch.rand(5, 3, 38), torch.ones(5, 3, dtype=torch.bool)
+    torch.testing.assert_close(agent.actor(seq, valid), clone(seq, valid))
+    torch.testing.assert_close(agent.actor_target(seq, valid), clone(seq, valid))
+    buffer = ReplayBuffer(2, 100, 38, 2, history=3)
+    demonstrations().fill(buffer)
+    critic_before = [p.clone() for p in agent.critics.parameters()]
+    stats = [agent.update(buffer.sample(8)) for _ in range(6)]
+    assert all(np.isnan(s["actor_loss"]) for s in stats), "no actor step during the critic warm-up"
+    torch.testing.assert_close(agent.actor(seq, valid), clone(seq, valid))
+    assert any(not torch.equal(a, b) for a, b in zip(critic_before, agent.critics.parameters(), strict=True))
+    stats = [agent.update(buffer.sample(8)) for _ in range(2)]
+    assert np.isfinite(stats[-1]["actor_loss"])
+    assert not torch.allclose(agent.actor(seq, valid), clone(seq, valid))
+
+
+def test_a_recurrent_actor_drives_dagger_from_its_own_window():
+    torch.manual_seed(0)
+    actor = Actor(NetworkConfig(hidden=(16,), lstm_hidden=8, history=3)).eval()
+    drive = actor_driver(actor, num_envs=2)
+    demos = demonstrations()
+    seq, valid = demos.windows(3)
+    for t in range(len(demos.obs)):
+        action = drive(demos.obs[t], demos.episode_step[t] == 0)
+        rows = slice(2 * t, 2 * t + 2)
+        expected = actor(torch.as_tensor(seq[rows]), torch.as_tensor(valid[rows])).detach().numpy()
+        np.testing.assert_allclose(action, expected, atol=1e-6)
+
+
+def test_behaviour_cloning_fits_windows_for_a_recurrent_actor():
+    rng = np.random.default_rng(1)
+    seq = rng.uniform(-1, 1, (800, 3, 38)).astype(np.float32)
+    valid = np.ones((800, 3), bool)
+    actions = np.tanh(2 * (seq[:, -1, :2] - seq[:, 0, :2])).astype(np.float32)  # needs the history
+    network = NetworkConfig(hidden=(32,), lstm_hidden=8, history=3)
+    config = AgentConfig(algorithm="il-td3", bc_epochs=12, bc_lr=1e-2, bc_batch_size=64, hidden=(32,))
+    _, losses = train_bc(seq, actions, config, network=network, valid=valid, progress=False)
+    _, feed_forward = train_bc(seq[:, -1], actions, config, progress=False)
+    assert losses[-1] < 0.3 * losses[0] and losses[-1] < 0.5 * feed_forward[-1]

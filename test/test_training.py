@@ -35,8 +35,9 @@ def test_il_td3_trains_switches_worlds_resumes_and_exports(tmp_path):
     assert all(np.isfinite(float(r["reward"])) and 0.0 <= float(r["il_fraction"]) <= 1.0 for r in first)
     demos = json.loads((run / "demonstrations.json").read_text())
     assert demos["pairs"] == 2 * 3 * 10 * 2  # (expert + 1 DAgger round) x 3 worlds x 10 steps x 2 envs
-    assert [r["driver"] for r in demos["rounds"]] == ["expert", "clone"]
-    assert len((run / "bc.csv").read_text().splitlines()) == 1 + 2 * 2
+    assert [r["driver"] for r in demos["rounds"]] == ["teacher", "clone"]
+    bc = list(csv.DictReader((run / "bc.csv").open()))
+    assert [r["round"] for r in bc] == ["0", "0", "1", "1", "warm-start", "warm-start"]  # 2 BC epochs each
     assert train_main(["--algo", "il-td3", "--episodes", "3", "--out", str(run), *TOY]) == 2, "no silent overwrite"
 
     assert train_main(["--resume", "--episodes", "5", "--out", str(run), "--no-progress", "--no-tensorboard"]) == 0

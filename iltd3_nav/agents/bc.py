@@ -20,7 +20,8 @@ from torch.nn import functional
 from tqdm import tqdm
 
 from iltd3_nav.agents.config import AgentConfig, network_configs
-from iltd3_nav.models import Actor
+from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer
+from iltd3_nav.models import Actor, NetworkConfig
 
 
 @dataclass
@@ -41,20 +42,47 @@ class Demonstrations:
         """Flat (state, expert action) pairs for cloning."""
         return self.obs.reshape(-1, self.obs.shape[-1]), self.action.reshape(-1, self.action.shape[-1])
 
+    def windows(self, history: int) -> tuple[np.ndarray, np.ndarray]:
+        """Each pair's window of the last ``history`` states (N, H, D) and its mask (N, H), in ``pairs`` order.
 
-def actor_driver(actor: Actor) -> Callable[[np.ndarray], np.ndarray]:
-    """A feed-forward actor as a DAgger driver: normalised observations (E, D) -> actions (E, 2)."""
+        Left-padded at episode starts exactly as the replay buffer and the runtime pad, so an LSTM actor cloned
+        on these windows sees at run time what it saw here.
+        """
+        steps, envs, dim = self.obs.shape
+        seq = np.zeros((steps, envs, history, dim), np.float32)
+        valid = np.zeros((steps, envs, history), bool)
+        for back in range(min(history, steps)):
+            ok = self.episode_step[back:] >= back
+            seq[back:, :, history - 1 - back] = np.where(ok[..., None], self.obs[:steps - back], 0.0)
+            valid[back:, :, history - 1 - back] = ok
+        return seq.reshape(-1, history, dim), valid.reshape(-1, history)
 
-    def drive(obs: np.ndarray) -> np.ndarray:
+    def fill(self, buffer: ReplayBuffer) -> None:
+        """Append the executed transitions, in order, to a replay buffer with one ring per env of this run."""
+        for t in range(len(self.obs)):
+            buffer.add(self.obs[t], self.executed[t], self.reward[t], self.next_obs[t], self.terminated[t],
+                       self.episode_step[t])
+
+
+Driver = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""(observations (E, D), new-episode mask (E,)) -> actions (E, 2)."""
+
+
+def actor_driver(actor: Actor, num_envs: int) -> Driver:
+    """An actor as a DAgger driver; it keeps each env's window of recent states, so a recurrent actor drives as
+    it was trained."""
+    window = HistoryWindow(num_envs, actor.config.history, actor.config.obs_dim)
+
+    def drive(obs: np.ndarray, new_episode: np.ndarray) -> np.ndarray:
+        window.push(obs, new_episode)
         with torch.no_grad():
-            x = torch.as_tensor(obs, dtype=torch.float32)[:, None]
-            return actor(x, torch.ones(len(x), 1, dtype=torch.bool)).numpy()
+            return actor(*window.tensors()).numpy()
 
     return drive
 
 
-def collect_demonstrations(controller, env, steps: int, *, driver: Callable[[np.ndarray], np.ndarray] | None = None,
-                           execute_noise: float = 0.0, seed: int = 0, progress: bool = True) -> Demonstrations:
+def collect_demonstrations(controller, env, steps: int, *, driver: Driver | None = None, execute_noise: float = 0.0,
+                           seed: int = 0, progress: bool = True) -> Demonstrations:
     """Label ``env`` (an autoresetting VecNavEnv) with ``controller`` (the evaluation Controller protocol).
 
     The env is stepped with the controller's action, or with ``driver``'s when given, plus ``execute_noise``.
@@ -63,12 +91,13 @@ def collect_demonstrations(controller, env, steps: int, *, driver: Callable[[np.
     obs, _ = env.reset(seed=seed)
     controller.reset(env)
     episode_step = np.zeros(env.num_envs, np.int64)
+    new_episode = np.ones(env.num_envs, bool)
     record: dict[str, list] = {k: [] for k in ("obs", "action", "executed", "reward", "next_obs", "terminated",
                                                "episode_step")}
     outcomes: list[str] = []
     for _ in tqdm(range(steps), desc="expert demonstrations", unit="step", disable=not progress):
         action = np.asarray(controller.act(obs, env), dtype=np.float32)
-        executed = action if driver is None else np.asarray(driver(obs), dtype=np.float32)
+        executed = action if driver is None else np.asarray(driver(obs, new_episode), dtype=np.float32)
         executed = np.clip(executed + rng.normal(0.0, execute_noise, action.shape), -1, 1).astype(np.float32)
         next_obs, reward, terminated, truncated, info = env.step(executed)
         done = terminated | truncated
@@ -80,28 +109,36 @@ def collect_demonstrations(controller, env, steps: int, *, driver: Callable[[np.
             record[key].append(np.array(value))
         outcomes += [str(o) for o in info["outcome"][done]]
         episode_step = np.where(done, 0, episode_step + 1)
+        new_episode = done
         obs = next_obs
     return Demonstrations(**{k: np.stack(v) for k, v in record.items()}, outcomes=outcomes)
 
 
 def train_bc(states: np.ndarray, actions: np.ndarray, config: AgentConfig | None = None, *, seed: int = 0,
-             progress: bool = True) -> tuple[Actor, list[float]]:
-    """Fit a feed-forward actor to (state, action) pairs by MSE; returns it and the mean loss of each epoch."""
+             progress: bool = True, network: NetworkConfig | None = None,
+             valid: np.ndarray | None = None) -> tuple[Actor, list[float]]:
+    """Fit an actor to (state, action) pairs by MSE; returns it and the mean loss of each epoch.
+
+    ``states`` (N, D) for the feed-forward IL actor (the default ``network``), or windows (N, H, D) with their
+    mask ``valid`` (N, H) for a recurrent ``network`` (IL-TD3's warm start of its TD3-LSTM actor).
+    """
     config = config or AgentConfig(algorithm="il")
     torch.manual_seed(seed)
-    actor = Actor(network_configs("il", hidden=config.hidden)["il_actor"])
+    actor = Actor(network or network_configs("il", hidden=config.hidden)["il_actor"])
     optimizer = torch.optim.Adam(actor.parameters(), lr=config.bc_lr)
-    x = torch.as_tensor(states, dtype=torch.float32)[:, None]
+    x = torch.as_tensor(states, dtype=torch.float32)
+    x = x[:, None] if x.ndim == 2 else x
+    mask = torch.ones(x.shape[:2], dtype=torch.bool) if valid is None else torch.as_tensor(valid)
     y = torch.as_tensor(actions, dtype=torch.float32)
-    valid = torch.ones(len(x), 1, dtype=torch.bool)
     generator = torch.Generator().manual_seed(seed)
     losses = []
-    for _ in tqdm(range(config.bc_epochs), desc="behaviour cloning", unit="epoch", disable=not progress):
+    desc = "behaviour cloning" + (" (with history)" if actor.encoder is not None else "")
+    for _ in tqdm(range(config.bc_epochs), desc=desc, unit="epoch", disable=not progress):
         order = torch.randperm(len(x), generator=generator)
         total = 0.0
         for start in range(0, len(x), config.bc_batch_size):
             idx = order[start:start + config.bc_batch_size]
-            loss = functional.mse_loss(actor(x[idx], valid[idx]), y[idx])
+            loss = functional.mse_loss(actor(x[idx], mask[idx]), y[idx])
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

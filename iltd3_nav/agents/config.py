@@ -35,6 +35,12 @@ class AgentConfig:
     history: int = 4
     hidden: tuple[int, ...] = (128, 128)
     lstm_hidden: int = 64
+    warm_start: bool = True
+    """il-td3: the TD3-LSTM actor starts as a behaviour clone (with history) of the IL demonstrations, and the
+    replay buffer starts with their transitions, so both proposals are sensible from the first episode."""
+    critic_warmup: int = 2000
+    """il-td3 with warm_start: critic-only updates before the actor's first (a fresh critic's gradient would
+    undo the warm start)."""
     bc_lr: float = 1e-3
     bc_epochs: int = 30
     bc_batch_size: int = 256

@@ -45,7 +45,7 @@ class ReplayBuffer:
         self.reward = np.zeros(shape, np.float32)
         self.terminated = np.zeros(shape, bool)
         self.episode_step = np.zeros(shape, np.int64)
-        self.serial = np.full(self.slots, -1, np.int64)
+        self.serial = np.full(self.slots, -self.slots - history, np.int64)  # matches no window: never written
         self.added = 0
         self.rng = np.random.default_rng(seed)
 

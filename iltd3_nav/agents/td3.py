@@ -6,7 +6,9 @@
 - td3-lstm: td3 whose actor and both critics carry an LSTM over the last H states.
 - il-td3: td3-lstm plus a frozen behaviour-cloned actor; both propose, critic Q1 scores both, the higher Q is
   executed (in training and in the exported policy). Executed transitions go to the replay buffer and TD3 trains
-  on them; the TD target uses the TD3 target actor only (the IL actor is not trained here).
+  on them; the TD target uses the TD3 target actor only (the IL actor is not trained here). Our addition
+  (``warm_start``): the TD3-LSTM actor starts as a clone of the same demonstrations and is held for
+  ``critic_warmup`` critic updates.
 Losses (the issue's): critic smooth_l1(Q1, y) + smooth_l1(Q2, y), y = r + gamma (1 - terminated) min(Q1', Q2');
 actor -mean Q1(s, pi(s)).
 """
@@ -51,6 +53,13 @@ class ActorCritic:
         self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.lr)
         self.il_actor = None if il_actor is None else il_actor.eval().requires_grad_(False)
         self.updates = 0
+        self.critic_warmup = 0
+
+    def warm_start(self, actor: Actor) -> None:
+        """Start the actor (and its target) from ``actor``'s weights and hold it for ``critic_warmup`` updates."""
+        self.actor.load_state_dict(actor.state_dict())
+        self.actor_target.load_state_dict(actor.state_dict())
+        self.critic_warmup = self.updates + self.config.critic_warmup
 
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
@@ -62,7 +71,7 @@ class ActorCritic:
         action = self.actor(seq, valid)
         if self.il_actor is None:
             return action, torch.zeros(len(action), dtype=torch.bool)
-        il_action = self.il_actor(seq[:, -1:], valid[:, -1:])
+        il_action = self.il_actor(seq, valid)
         q_il, q_rl = self.critics[0](seq.repeat(2, 1, 1), valid.repeat(2, 1),
                                      torch.cat([il_action, action])).chunk(2)
         use_il = q_il >= q_rl
@@ -98,13 +107,14 @@ class ActorCritic:
         self.updates += 1
         stats = {"critic_loss": critic_loss.item(), "q": qs[0].detach().mean().item(), "actor_loss": float("nan")}
         if self.updates % (c.policy_delay if c.twin else 1) == 0:
-            actor_loss = -self.critics[0](batch.seq, batch.valid, self.actor(batch.seq, batch.valid)).mean()
-            self.actor_optimizer.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            self.actor_optimizer.step()
-            soft_update(self.actor_target, self.actor, c.tau)
+            if self.updates > self.critic_warmup:
+                actor_loss = -self.critics[0](batch.seq, batch.valid, self.actor(batch.seq, batch.valid)).mean()
+                self.actor_optimizer.zero_grad(set_to_none=True)
+                actor_loss.backward()
+                self.actor_optimizer.step()
+                soft_update(self.actor_target, self.actor, c.tau)
+                stats["actor_loss"] = actor_loss.item()
             soft_update(self.critic_targets, self.critics, c.tau)
-            stats["actor_loss"] = actor_loss.item()
         return stats
 
     # ------------------------------------------------------------------ persistence
@@ -114,9 +124,11 @@ class ActorCritic:
             "actor_target": self.actor_target.state_dict(), "critic_targets": self.critic_targets.state_dict(),
             "actor_optimizer": self.actor_optimizer.state_dict(),
             "critic_optimizer": self.critic_optimizer.state_dict(), "updates": self.updates,
+            "critic_warmup": self.critic_warmup,
         }
 
     def load_state_dict(self, state: dict) -> None:
         for name in ("actor", "critics", "actor_target", "critic_targets", "actor_optimizer", "critic_optimizer"):
             getattr(self, name).load_state_dict(state[name])
         self.updates = int(state["updates"])
+        self.critic_warmup = int(state.get("critic_warmup", 0))
