@@ -2,7 +2,7 @@
 
 Trains every algorithm for every seed (run folders under ``--runs``; a folder that already holds a finished run
 is reused, an unfinished one is resumed), exports each run, evaluates it on the test world's fixed runs, evaluates
-the expert and DWA baselines on the same runs, and writes to ``--out``:
+the DWA, expert and teacher baselines on the same runs, and writes to ``--out``:
 ``table2.md`` / ``table2.json`` (mean and spread over seeds, which the paper does not give, plus every
 per-seed figure), ``reward_curves.png`` (training reward per episode, like the paper's Figure 1) and
 ``trajectories_<method>.png`` (the first seed's test runs). Flags scale episodes and seeds down to fit a budget;

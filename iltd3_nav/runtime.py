@@ -314,7 +314,7 @@ class NavigationPolicy:
         try:
             policy = cls(module, metadata, path, engine)
             policy.decide(np.zeros(policy.spec.size, dtype=np.float32), 0.0)
-        except (KeyError, TypeError, ValueError, RuntimeError) as error:
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as error:
             raise ModelError(f"{path}: model does not run with its metadata ({error})") from error
         policy.reset()
         return policy

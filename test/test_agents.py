@@ -171,10 +171,11 @@ def test_behaviour_cloning_fits_a_known_policy():
     assert np.abs(predicted - truth).mean() < 0.1
 
 
-def demonstrations(steps: int = 12, envs: int = 2, episode_length: int = 5, seed: int = 0) -> Demonstrations:
-    """Random demonstrations whose episodes end every ``episode_length`` steps (env 1 offset by 2)."""
+def demonstrations(steps: int = 12, envs: int = 2, seed: int = 0) -> Demonstrations:
+    """Random demonstrations whose episodes last 5 steps in env 0, 4 in env 1, ..."""
     rng = np.random.default_rng(seed)
-    episode_step = (np.arange(steps)[:, None] + 2 * np.arange(envs)) % episode_length
+    episode_length = 5 - np.arange(envs)
+    episode_step = np.arange(steps)[:, None] % episode_length
     obs = rng.uniform(-1, 1, (steps, envs, 38)).astype(np.float32)
     action = rng.uniform(-1, 1, (steps, envs, 2)).astype(np.float32)
     return Demonstrations(obs=obs, action=action, executed=np.clip(action + 0.1, -1, 1), reward=rng.normal(
@@ -192,6 +193,15 @@ def test_demonstration_windows_are_what_the_actor_sees_while_acting():
         np.testing.assert_array_equal(valid[rows], window.valid)
         np.testing.assert_array_equal(seq[rows][valid[rows]], window.seq[window.valid])
     assert valid[:, -1].all() and not valid[:2, :2].any()
+
+
+def test_demonstrations_refuse_a_buffer_they_do_not_fit():
+    demos = demonstrations()
+    with pytest.raises(ValueError, match="cannot fill"):
+        demos.fill(ReplayBuffer(1, 100, 38, 2, history=3))
+    demos.episode_step[0, 1] = 2
+    with pytest.raises(ValueError, match="cannot fill"):
+        demos.fill(ReplayBuffer(2, 100, 38, 2, history=3))
 
 
 def test_demonstrations_fill_the_replay_buffer_in_order():

@@ -1,12 +1,14 @@
-"""Imitation learning: behaviour cloning of expert (state, action) pairs with a feed-forward actor, MSE loss.
+"""Imitation learning: behaviour cloning of expert (state, action) pairs by MSE (the feed-forward IL actor; IL-TD3's
+warm start clones its recurrent TD3-LSTM actor on the same pairs' windows).
 
 This is the paper's L(theta) = mean ||pi_theta(s) - a_expert||^2 minimised by gradient descent (Adam here).
-Demonstrations come from the simulator's privileged expert driving the vectorised env. While recording, the
-executed action may be perturbed by Gaussian noise (``execute_noise``) while the expert's clean action is the
-label (DART, Laskey et al. 2017): the clone then also sees states slightly off the expert's path and learns to
-recover from them, which plain cloning of perfect runs never shows it. With a ``driver`` (DAgger, Ross et al.
-2011) the clone itself drives and the expert only labels the states the clone visits, which fixes the
-compounding errors of cloning far better; the expert is privileged and can label any state, unlike a human.
+Demonstrations come from the simulator's privileged expert (``teaching_expert()``) driving the vectorised env.
+While recording, the executed action may be perturbed by Gaussian noise (``execute_noise``) while the expert's
+clean action is the label (DART, Laskey et al. 2017): the clone then also sees states slightly off the expert's
+path and learns to recover from them, which plain cloning of perfect runs never shows it. With a ``driver``
+(DAgger, Ross et al. 2011) the clone itself drives and the expert only labels the states the clone visits, which
+fixes the compounding errors of cloning far better; the expert is privileged and can label any state, unlike a
+human.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from iltd3_nav.models import Actor, NetworkConfig
 
 @dataclass
 class Demonstrations:
-    """Expert rollouts in vector-step layout (T, E, ...), so they can also seed a replay buffer in order."""
+    """Rollouts labelled by the expert (driven by it or, in DAgger rounds, by the clone) in vector-step layout
+    (T, E, ...), so they can also seed a replay buffer in order. Every env starts an episode at t = 0."""
 
     obs: np.ndarray
     action: np.ndarray
@@ -45,7 +48,7 @@ class Demonstrations:
     def windows(self, history: int) -> tuple[np.ndarray, np.ndarray]:
         """Each pair's window of the last ``history`` states (N, H, D) and its mask (N, H), in ``pairs`` order.
 
-        Left-padded at episode starts exactly as the replay buffer and the runtime pad, so an LSTM actor cloned
+        Masked at episode starts exactly as the replay buffer and the runtime mask, so an LSTM actor cloned
         on these windows sees at run time what it saw here.
         """
         steps, envs, dim = self.obs.shape
@@ -59,6 +62,9 @@ class Demonstrations:
 
     def fill(self, buffer: ReplayBuffer) -> None:
         """Append the executed transitions, in order, to a replay buffer with one ring per env of this run."""
+        if buffer.num_envs != self.obs.shape[1] or np.any(self.episode_step[0] != 0):
+            raise ValueError(f"demonstrations of {self.obs.shape[1]} envs starting at episode steps "
+                             f"{self.episode_step[0].tolist()} cannot fill a buffer of {buffer.num_envs} rings")
         for t in range(len(self.obs)):
             buffer.add(self.obs[t], self.executed[t], self.reward[t], self.next_obs[t], self.terminated[t],
                        self.episode_step[t])

@@ -53,13 +53,14 @@ class ActorCritic:
         self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.lr)
         self.il_actor = None if il_actor is None else il_actor.eval().requires_grad_(False)
         self.updates = 0
-        self.critic_warmup = 0
+        self.actor_frozen_until = 0
+        """Update count before which the actor is held (``warm_start``)."""
 
     def warm_start(self, actor: Actor) -> None:
         """Start the actor (and its target) from ``actor``'s weights and hold it for ``critic_warmup`` updates."""
         self.actor.load_state_dict(actor.state_dict())
         self.actor_target.load_state_dict(actor.state_dict())
-        self.critic_warmup = self.updates + self.config.critic_warmup
+        self.actor_frozen_until = self.updates + self.config.critic_warmup
 
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
@@ -107,7 +108,7 @@ class ActorCritic:
         self.updates += 1
         stats = {"critic_loss": critic_loss.item(), "q": qs[0].detach().mean().item(), "actor_loss": float("nan")}
         if self.updates % (c.policy_delay if c.twin else 1) == 0:
-            if self.updates > self.critic_warmup:
+            if self.updates > self.actor_frozen_until:
                 actor_loss = -self.critics[0](batch.seq, batch.valid, self.actor(batch.seq, batch.valid)).mean()
                 self.actor_optimizer.zero_grad(set_to_none=True)
                 actor_loss.backward()
@@ -124,11 +125,11 @@ class ActorCritic:
             "actor_target": self.actor_target.state_dict(), "critic_targets": self.critic_targets.state_dict(),
             "actor_optimizer": self.actor_optimizer.state_dict(),
             "critic_optimizer": self.critic_optimizer.state_dict(), "updates": self.updates,
-            "critic_warmup": self.critic_warmup,
+            "actor_frozen_until": self.actor_frozen_until,
         }
 
     def load_state_dict(self, state: dict) -> None:
         for name in ("actor", "critics", "actor_target", "critic_targets", "actor_optimizer", "critic_optimizer"):
             getattr(self, name).load_state_dict(state[name])
         self.updates = int(state["updates"])
-        self.critic_warmup = int(state.get("critic_warmup", 0))
+        self.actor_frozen_until = int(state.get("actor_frozen_until", 0))

@@ -219,6 +219,7 @@ def teaching_expert() -> ExpertController:
     command, which the policy never observes (and during DAgger the clone, not the expert, drove that previous
     step), so the label is not a function of the state; (2) it passes obstacles 0.06 m apart, so a clone's small
     error is a collision. The teacher therefore chooses freely each step (``smooth=False``: the label is a
-    function of the state and ground truth alone) and keeps 0.25 m from static obstacles (``comfort`` 1 m).
+    function of the state and ground truth alone; the change penalty then reads 0.2 |v|, a mild preference
+    for slower commands) and keeps 0.25 m from static obstacles (and ``comfort`` 1 m from moving discs).
     """
     return ExpertController(name="teacher", static_margin=0.25, comfort=1.0, smooth=False)
