@@ -2,10 +2,16 @@
 
 Two separate processes, exactly as on a robot: the simulator node (``sim``: /scan, /odom, /clock out, /cmd_vel
 in) and the navigator (``navigator`` with the shipped model, on simulated time). This process is only the
-operator: it asks the simulator for each fixed run of the unseen test world in turn (/sim/reset; the simulator
-then publishes the run's goal on /goal_pose for the navigator), watches /odom, /sim/obstacles and /sim/outcome,
-prints per goal the outcome, time, path length and minimum clearance, and draws every trajectory into one PNG
-(like the paper's real-robot figure). Node logs go to the output folder.
+operator: it asks the simulator for each goal in turn (/sim/reset; the simulator then publishes the goal on
+/goal_pose for the navigator), watches /odom, /sim/obstacles and /sim/outcome, prints per goal the outcome, time,
+path length and minimum clearance, and draws every trajectory into one PNG (like the paper's real-robot figure).
+Node logs go to the output folder.
+
+Two routes through the unseen test world. ``tour`` (default): a fixed waypoint tour, legs of 1.5-3.4 m through
+both halves and the doorway, the way a mapless local planner is used behind a global planner that hands it
+waypoints; each leg starts at its waypoint facing the next (a leg that failed restarts the robot there, as an
+operator would carry it), and the moving obstacles keep their time across legs. ``runs``: the benchmark's fixed
+start/goal runs (5-14 m, most across the dividing wall), the ones ``iltd3 evaluate`` scores.
 
 Everything runs on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on its own ROS domain, so the demo's
 /cmd_vel never reaches a real robot on the network.
@@ -35,13 +41,20 @@ READY_TIMEOUT = 90.0  # s of wall time for both nodes to come up (torch and the 
 SLACK = 30.0  # s of wall time beyond an episode's simulated time limit before the demo gives up on it
 
 
+TOUR = ((4.3, 8.4), (5.8, 9.2), (4.0, 10.8), (2.0, 7.2), (4.4, 6.8), (7.4, 6.6), (9.0, 6.6), (9.0, 5.0),
+        (8.0, 3.9), (8.6, 1.8), (5.6, 1.6), (4.6, 4.6))
+"""The tour's waypoints in the test world (m), chosen once by hand on its free space, not tuned to a policy."""
+
+
 class DemoError(Exception):
     """Something that stops the demo (not a failed goal): the message says what and where to look."""
 
 
 @dataclass(frozen=True)
 class Options:
+    route: str
     runs: list[int]
+    """Fixed-run indices (route ``runs``) or tour leg numbers (leg k drives TOUR[k] -> TOUR[k + 1])."""
     speed_up: float
     model: Path
     out: Path
@@ -52,10 +65,12 @@ class Options:
 def parse_args(argv: list[str]) -> Options:
     parser = argparse.ArgumentParser(prog="iltd3 demo", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--goals", type=int, default=5, help="how many goals (fixed test-world runs) to drive "
-                        "(default 5)")
-    parser.add_argument("--first-run", type=int, default=0, help="index of the first test-world run (default 0); "
-                        "the demo drives runs first-run, first-run + 1, ...")
+    parser.add_argument("--route", choices=("tour", "runs"), default="tour", help="tour: the waypoint tour "
+                        f"({len(TOUR) - 1} legs); runs: the benchmark's fixed test runs (default tour)")
+    parser.add_argument("--goals", type=int, default=None, help="how many goals to drive (default: the whole "
+                        "tour, or 5 runs)")
+    parser.add_argument("--first-run", type=int, default=0, help="route runs: index of the first test-world run "
+                        "(default 0); the demo drives runs first-run, first-run + 1, ...")
     parser.add_argument("--speed-up", type=float, default=4.0, help="simulated seconds per wall-clock second "
                         "(default 4; the navigator follows /clock)")
     parser.add_argument("--model", type=Path, default=None, help="exported policy (default: the shipped "
@@ -67,8 +82,10 @@ def parse_args(argv: list[str]) -> Options:
                         "(default: $ROS_DOMAIN_ID, else 42)")
     args = parser.parse_args(argv)
     world = load_world(WORLD)
-    if args.goals < 1:
-        parser.error("--goals must be >= 1")
+    legs = len(TOUR) - 1
+    goals = args.goals if args.goals is not None else (legs if args.route == "tour" else 5)
+    if goals < 1 or (args.route == "tour" and goals > legs):
+        parser.error(f"--goals must be >= 1 (at most {legs} on the tour)")
     if not 0 <= args.first_run < len(world.runs):
         parser.error(f"--first-run must be in 0..{len(world.runs) - 1}")
     if not (math.isfinite(args.speed_up) and args.speed_up > 0):
@@ -85,8 +102,15 @@ def parse_args(argv: list[str]) -> Options:
     if not args.model.is_file():
         parser.error(f"model {args.model} does not exist: train and export one (`iltd3 train`, `iltd3 export`) "
                      "or pass --model")
-    runs = [(args.first_run + k) % len(world.runs) for k in range(args.goals)]
-    return Options(runs, args.speed_up, args.model.resolve(), args.out, args.beams, domain)
+    runs = list(range(goals)) if args.route == "tour" else [(args.first_run + k) % len(world.runs)
+                                                              for k in range(goals)]
+    return Options(args.route, runs, args.speed_up, args.model.resolve(), args.out, args.beams, domain)
+
+
+def tour_leg(leg: int, t0: float) -> dict:
+    """The /sim/reset request of tour leg ``leg``: from its waypoint, facing the next, obstacles at ``t0``."""
+    (x, y), goal = TOUR[leg], TOUR[leg + 1]
+    return {"start": [x, y, math.atan2(goal[1] - y, goal[0] - x)], "goal": list(goal), "t0": t0}
 
 
 def executable(name: str) -> str:
@@ -110,7 +134,8 @@ class Nodes:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs = {name: options.out / f"{name}.log" for name in ("sim", "navigator")}
         params = {
-            "sim": {"world": WORLD, "run": options.runs[0], "speed_up": options.speed_up, "beams": options.beams,
+            "sim": {"world": WORLD, "run": options.runs[0] if options.route == "runs" else 0,
+                    "speed_up": options.speed_up, "beams": options.beams,
                     "on_done": "hold", "publish_goal": True},
             "navigator": {"model_path": str(options.model), "use_sim_time": True},
         }
@@ -203,10 +228,12 @@ class Operator:
             raise DemoError(f"the nodes did not come up within {READY_TIMEOUT:g} s (logs: {nodes.logs['sim']}, "
                             f"{nodes.logs['navigator']})")
 
-    def drive(self, run: int, world: World, speed_up: float, nodes: Nodes) -> tuple[Trajectory, dict]:
-        """Reset the simulator to ``run``, wait for the episode's outcome; returns what happened."""
+    def drive(self, run: int, request: dict, world: World, speed_up: float,
+              nodes: Nodes) -> tuple[Trajectory, dict]:
+        """Reset the simulator with ``request`` (goal number ``run``), wait for the episode's outcome; returns what
+        happened."""
         seen = len(self.episodes)
-        self.reset_pub.publish(self.String(data=json.dumps({"run": run})))
+        self.reset_pub.publish(self.String(data=json.dumps(request)))
         if not self.wait(lambda: len(self.episodes) > seen, 10.0, nodes):
             raise DemoError("the simulator did not start the episode (no /sim/episode after /sim/reset)")
         episode = self.episodes[-1]
@@ -216,7 +243,7 @@ class Operator:
             return any(o["episode"] == episode["episode"] for o in self.outcomes[done:])
 
         if not self.wait(ended, world.time_limit / speed_up + SLACK, nodes):
-            raise DemoError(f"run {run} did not end within its time limit: is the machine overloaded? "
+            raise DemoError(f"goal {run} did not end within its time limit: is the machine overloaded? "
                             f"(logs in {nodes.logs['sim'].parent})")
         report = next(o for o in self.outcomes[done:] if o["episode"] == episode["episode"])
         t0, t1 = round(episode["stamp"] * 1e9), round(report["stamp"] * 1e9)
@@ -275,7 +302,8 @@ def run_demo(options: Options) -> int:
     options.out.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "ROS_DOMAIN_ID": str(options.domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     os.environ.update(ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"], ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    print(f"iltd3 demo: model {options.model}, {WORLD} world runs {options.runs}, speed-up {options.speed_up:g}, "
+    route = f"tour legs 0-{options.runs[-1]}" if options.route == "tour" else f"runs {options.runs}"
+    print(f"iltd3 demo: model {options.model}, {WORLD} world {route}, speed-up {options.speed_up:g}, "
           f"ROS domain {options.domain_id}; node logs in {options.out}/")
     nodes = Nodes(options, env)
     rclpy.init()
@@ -284,14 +312,18 @@ def run_demo(options: Options) -> int:
     trajectories: list[Trajectory] = []
     try:
         operator.wait_ready(nodes)
-        header = f"{'run':>4}  {'outcome':<9}  {'time s':>6}  {'path m':>6}  {'min clearance m':>15}"
+        label = "leg" if options.route == "tour" else "run"
+        header = f"{label:>4}  {'outcome':<9}  {'time s':>6}  {'path m':>6}  {'min clearance m':>15}"
         print(header)
+        clock = 0.0  # tour: obstacle time carried over from leg to leg
         with tqdm(options.runs, unit="goal", desc="demo", file=sys.stderr, leave=False) as bar:
             for run in bar:
-                trajectory, report = operator.drive(run, world, options.speed_up, nodes)
+                request = tour_leg(run, clock) if options.route == "tour" else {"run": run}
+                trajectory, report = operator.drive(run, request, world, options.speed_up, nodes)
+                clock += report["time_s"]
                 trajectories.append(trajectory)
-                results.append({k: report[k] for k in ("run", "outcome", "time_s", "path_length_m",
-                                                       "min_clearance_m", "start", "goal")})
+                results.append({label: run, **{k: report[k] for k in ("outcome", "time_s", "path_length_m",
+                                                                     "min_clearance_m", "start", "goal")}})
                 bar.write(f"{run:>4}  {report['outcome']:<9}  {report['time_s']:>6.1f}  "
                           f"{report['path_length_m']:>6.2f}  {report['min_clearance_m']:>15.2f}", file=sys.stdout)
     finally:
@@ -300,7 +332,8 @@ def run_demo(options: Options) -> int:
         nodes.stop()
     figure = save_figure(world, trajectories, options.out / "trajectories.png")
     (options.out / "results.json").write_text(json.dumps(
-        {"model": str(options.model), "world": WORLD, "speed_up": options.speed_up, "beams": options.beams,
+        {"model": str(options.model), "world": WORLD, "route": options.route, "speed_up": options.speed_up,
+         "beams": options.beams,
          "goals": results}, indent=2) + "\n")
     reached = [r for r in results if r["outcome"] == "reached"]
     mean_time = f", mean time {np.mean([r['time_s'] for r in reached]):.1f} s" if reached else ""

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from conftest import REPO
 
@@ -18,7 +19,7 @@ def test_help_explains_the_flags(capsys):
         main(["--help"])
     assert exit_.value.code == 0
     out = capsys.readouterr().out
-    for flag in ("--goals", "--first-run", "--speed-up", "--model", "--out", "--beams", "--domain-id"):
+    for flag in ("--route", "--goals", "--first-run", "--speed-up", "--model", "--out", "--beams", "--domain-id"):
         assert flag in out
 
 
@@ -27,6 +28,7 @@ def test_help_explains_the_flags(capsys):
     (["--goals", "0"], "--goals"),
     (["--speed-up", "-1"], "--speed-up"),
     (["--first-run", "50"], "--first-run"),
+    (["--goals", "12"], "at most 11"),
 ])
 def test_user_mistakes_get_one_clear_message(argv, message, capsys):
     with pytest.raises(SystemExit) as exit_:
@@ -39,27 +41,44 @@ def test_user_mistakes_get_one_clear_message(argv, message, capsys):
 def test_runs_wrap_around_the_fifty_fixed_runs(tmp_path):
     model = tmp_path / "m.pt"
     model.write_bytes(b"")
-    options = parse_args(["--model", str(model), "--first-run", "48", "--goals", "4"])
+    options = parse_args(["--model", str(model), "--route", "runs", "--first-run", "48", "--goals", "4"])
     assert options.runs == [48, 49, 0, 1]
+
+
+def test_the_tour_chains_its_legs_through_free_space(tmp_path):
+    from iltd3_nav.demo import TOUR, tour_leg
+    from iltd3_nav.sim.world import load_world
+
+    model = tmp_path / "m.pt"
+    model.write_bytes(b"")
+    assert parse_args(["--model", str(model)]).runs == list(range(len(TOUR) - 1))
+    world = load_world("test")
+    assert (world.static_clearance(np.array(TOUR)) > 0.45).all(), "every waypoint has room for the robot"
+    leg = tour_leg(3, 12.5)
+    assert leg["start"][:2] == list(TOUR[3]) and leg["goal"] == list(TOUR[4]) and leg["t0"] == 12.5
+    heading = np.array(TOUR[4]) - np.array(TOUR[3])
+    assert np.isclose(leg["start"][2], np.arctan2(heading[1], heading[0]))
 
 
 @pytest.mark.ros
 def test_demo_drives_goals_and_writes_its_figure_and_results(ros_env, tmp_path):
-    """One goal with an untrained policy (it will not reach it; the demo must still run it to its end)."""
+    """Two tour legs with an untrained policy (whatever it does, the demo must run each leg to its end)."""
     from iltd3_nav.export import export_random_policy
 
     model = export_random_policy(tmp_path / "random.pt")
     out = tmp_path / "demo"
     proc = subprocess.run(
-        [sys.executable, "-m", "iltd3_nav.cli", "demo", "--goals", "1", "--first-run", "1", "--speed-up", "10",
+        [sys.executable, "-m", "iltd3_nav.cli", "demo", "--goals", "2", "--speed-up", "10",
          "--beams", "360", "--model", str(model), "--out", str(out), "--domain-id", ros_env["ROS_DOMAIN_ID"]],
         env={**ros_env, "PYTHONPATH": os.pathsep.join([str(REPO), ros_env.get("PYTHONPATH", "")])},
         capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     results = json.loads((out / "results.json").read_text())
-    (goal,) = results["goals"]
-    assert goal["run"] == 1 and goal["outcome"] in ("reached", "collision", "timeout")
+    first, goal = results["goals"]
+    assert results["route"] == "tour" and [first["leg"], goal["leg"]] == [0, 1]
+    assert goal["start"][:2] == pytest.approx(first["goal"], abs=1e-6), "each leg starts at the last one's goal"
+    assert goal["outcome"] in ("reached", "collision", "timeout")
     assert goal["time_s"] > 0 and goal["path_length_m"] >= 0 and goal["min_clearance_m"] <= 10
-    assert f"   1  {goal['outcome']}" in proc.stdout and "goals; figure" in proc.stdout
+    assert f"   1  {goal['outcome']}" in proc.stdout and "/2 goals" in proc.stdout and "; figure" in proc.stdout
     assert (out / "trajectories.png").stat().st_size > 10_000
     assert "episode" in (out / "sim.log").read_text() and "model" in (out / "navigator.log").read_text()

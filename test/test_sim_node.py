@@ -95,8 +95,10 @@ def test_reset_requests_parse_or_explain():
     assert parse_request({}) is None
     assert parse_request({"run": 3}) == 3
     assert parse_request({"start": [1, 2, 0.5], "goal": [3, 4]}) == Run((1.0, 2.0, 0.5), (3.0, 4.0))
+    assert parse_request({"start": [1, 2, 0.5], "goal": [3, 4], "t0": 12.5}) == Run((1.0, 2.0, 0.5), (3.0, 4.0), 12.5)
     for bad in ([], {"run": "3"}, {"run": True}, {"start": [1, 2], "goal": [3, 4]}, {"goal": [1, 2]},
-                {"start": [1, 2, 0], "goal": [float("nan"), 0]}, {"runs": 1}):
+                {"start": [1, 2, 0], "goal": [float("nan"), 0]}, {"runs": 1},
+                {"start": [1, 2, 0], "goal": [3, 4], "t0": -1}, {"start": [1, 2, 0], "goal": [3, 4], "t0": "5"}):
         with pytest.raises(ValueError):
             parse_request(bad)
 

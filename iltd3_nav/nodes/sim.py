@@ -17,8 +17,9 @@ Topics (remap with ``--ros-args -r /scan:=/my_scan``):
                                                   between robot disc and nearest obstacle), return, ...
   out  /sim/obstacles visualization_msgs/MarkerArray  moving obstacles as cylinders (RViz; the demo's plot)
   in   /cmd_vel      geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``
-  in   /sim/reset    std_msgs/String              JSON: {"run": k} | {"start": [x, y, yaw], "goal": [x, y]} |
-                                                  {} (the next fixed run, or a random one in worlds without)
+  in   /sim/reset    std_msgs/String              JSON: {"run": k} | {"start": [x, y, yaw], "goal": [x, y]}
+                                                  (+ "t0": obstacle time offset, s) | {} (the next fixed run,
+                                                  or a random one in worlds without)
 
 Frames: the odometry frame is the world frame (odometry starts at the true start pose and drifts only with
 ``odom_drift``), so goals from the world files are valid odometry-frame goals for a mapless navigator.
@@ -89,13 +90,14 @@ def stamp(nanoseconds: int) -> Time:
 
 
 def parse_request(request: object) -> Run | int | None:
-    """What a reset asks for: an explicit Run (``{"start": [x, y, yaw], "goal": [x, y]}``), a fixed-run index
-    (``{"run": k}``, k < 0: random) or None (``{}``: the world's next episode). Raises ValueError for the log."""
+    """What a reset asks for: an explicit Run (``{"start": [x, y, yaw], "goal": [x, y]}``, optional ``"t0"``: the
+    moving obstacles' time offset in s), a fixed-run index (``{"run": k}``, k < 0: random) or None (``{}``: the
+    world's next episode). Raises ValueError for the log."""
     if not isinstance(request, dict):
         raise ValueError(f"expected a JSON object, got {request!r}")
-    unknown = set(request) - {"run", "start", "goal"}
+    unknown = set(request) - {"run", "start", "goal", "t0"}
     if unknown:
-        raise ValueError(f"unknown keys {sorted(unknown)}: use run, or start and goal")
+        raise ValueError(f"unknown keys {sorted(unknown)}: use run, or start and goal (and t0)")
     if "start" in request or "goal" in request:
         start, goal = request.get("start"), request.get("goal")
         try:
@@ -104,7 +106,10 @@ def parse_request(request: object) -> Run | int | None:
             raise ValueError(f"start must be [x, y, yaw] and goal [x, y], got {start!r}, {goal!r}") from None
         if len(start_xyz) != 3 or len(goal_xy) != 2 or not all(map(math.isfinite, start_xyz + goal_xy)):
             raise ValueError(f"start must be 3 and goal 2 finite numbers, got {start!r}, {goal!r}")
-        return Run(start_xyz, goal_xy)
+        t0 = request.get("t0", 0.0)
+        if isinstance(t0, bool) or not isinstance(t0, int | float) or not math.isfinite(t0) or t0 < 0:
+            raise ValueError(f"t0 must be a finite number of seconds >= 0, got {t0!r}")
+        return Run(start_xyz, goal_xy, float(t0))
     if "run" in request:
         index = request["run"]
         if isinstance(index, bool) or not isinstance(index, int):
