@@ -277,17 +277,20 @@ def main(argv: list[str] | None = None) -> int:
                 for rate in sorted(args.rates):
                     results.append(bench.run("navigator", procs["navigator"].pid, beams, rate, args.scans))
                 results.append(bench.run("echo", procs["echo"].pid, beams, max(args.rates), args.scans))
+            print_table(results)  # before the shutdown, so a node that is slow to stop loses no figures
             for proc in procs.values():
                 proc.send_signal(2)
-            for proc in procs.values():
-                proc.wait(timeout=10)
+            for name, proc in procs.items():
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    print(f"warning: {name} did not exit within 10 s of SIGINT; killed (log: {log})")
             rows = breakdown(model, args.beams, args.scans)  # after the DDS runs: nothing else listens now
         finally:
             bench.close()
             for proc in procs.values():
                 if proc.poll() is None:
                     proc.kill()
-    print_table(results)
     print("\nin-process, no DDS (mean per call):")
     for row in rows:
         print(f"  {row['beams']:>6} beams: odom + scan handling {row['handler_us']:.0f} us, of which "
