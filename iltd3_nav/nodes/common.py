@@ -111,10 +111,15 @@ def run_node(
     """Init rclpy, build the node, spin until SIGINT/SIGTERM (or ``keep_going`` turns false), clean up.
 
     Our own signal handling: both signals end the spin with the ROS context still valid, so ``stop`` can
-    still publish (the navigator's last zero command) before shutdown. A ``StartupError`` from ``make_node``
-    is logged as one fatal line, status 1; otherwise the exit status is ``status(node)``.
+    still publish (the navigator's last zero command) before shutdown. They only set a flag that the spin loop
+    reads between callbacks (it wakes every ``SPIN_TIMEOUT``): an exception raised by the signal inside a
+    callback would leave whatever it was doing half done (a bag chunk half written, rclpy's executor mid-task).
+    A ``StartupError`` from ``make_node`` is logged as one fatal line, status 1; otherwise the exit status is
+    ``status(node)``.
     """
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    stopping: list[int] = []
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda number, frame: stopping.append(number))
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = make_node()
@@ -125,9 +130,9 @@ def run_node(
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        while rclpy.ok() and keep_going(node):
+        while rclpy.ok() and keep_going(node) and not stopping:
             executor.spin_once(timeout_sec=SPIN_TIMEOUT)
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
     finally:
         stop(node)
