@@ -262,3 +262,22 @@ def test_behaviour_cloning_fits_windows_for_a_recurrent_actor():
     _, losses = train_bc(seq, actions, config, network=network, valid=valid, progress=False)
     _, feed_forward = train_bc(seq[:, -1], actions, config, progress=False)
     assert losses[-1] < 0.3 * losses[0] and losses[-1] < 0.5 * feed_forward[-1]
+
+
+def test_il_regularization_anchors_the_actor_loss_to_the_il_actor():
+    torch.manual_seed(0)
+    il = Actor(NetworkConfig(hidden=(32, 32)))
+    plain = ActorCritic(AgentConfig(algorithm="il-td3", **SMALL), il_actor=il)
+    anchored = ActorCritic(AgentConfig(algorithm="il-td3", il_regularization=2.5, **SMALL), il_actor=il)
+    anchored.actor.load_state_dict(plain.actor.state_dict())
+    anchored.critics.load_state_dict(plain.critics.state_dict())
+    buffer = ReplayBuffer(2, 100, 38, 2, history=3)
+    demonstrations().fill(buffer)
+    batch = buffer.sample(16)
+    action = plain.actor(batch.seq, batch.valid)
+    q = plain.critics[0](batch.seq, batch.valid, action)
+    torch.testing.assert_close(plain.actor_loss(batch), -q.mean())
+    expected = -2.5 * q.mean() / q.abs().mean() + ((action - il(batch.seq, batch.valid)) ** 2).mean()
+    torch.testing.assert_close(anchored.actor_loss(batch), expected)
+    anchored.actor_loss(batch).backward()
+    assert all(p.grad is None or not p.grad.abs().sum() for p in il.parameters()), "the IL actor stays frozen"

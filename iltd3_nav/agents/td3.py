@@ -109,7 +109,7 @@ class ActorCritic:
         stats = {"critic_loss": critic_loss.item(), "q": qs[0].detach().mean().item(), "actor_loss": float("nan")}
         if self.updates % (c.policy_delay if c.twin else 1) == 0:
             if self.updates > self.actor_frozen_until:
-                actor_loss = -self.critics[0](batch.seq, batch.valid, self.actor(batch.seq, batch.valid)).mean()
+                actor_loss = self.actor_loss(batch)
                 self.actor_optimizer.zero_grad(set_to_none=True)
                 actor_loss.backward()
                 self.actor_optimizer.step()
@@ -117,6 +117,18 @@ class ActorCritic:
                 stats["actor_loss"] = actor_loss.item()
             soft_update(self.critic_targets, self.critics, c.tau)
         return stats
+
+    def actor_loss(self, batch: Batch) -> Tensor:
+        """-mean Q1(s, pi(s)); with ``il_regularization`` alpha (il-td3) the TD3+BC form (Fujimoto and Gu 2021)
+        with the IL actor's action as the anchor: -alpha Q / mean|Q| + mean (pi(s) - pi_IL(s))^2."""
+        action = self.actor(batch.seq, batch.valid)
+        q = self.critics[0](batch.seq, batch.valid, action)
+        alpha = self.config.il_regularization
+        if self.il_actor is None or alpha <= 0:
+            return -q.mean()
+        with torch.no_grad():
+            anchor = self.il_actor(batch.seq, batch.valid)
+        return -alpha * q.mean() / q.abs().mean().detach().clamp_min(1e-6) + functional.mse_loss(action, anchor)
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict:
