@@ -207,8 +207,9 @@ def rig(ros_env):
     rig.close()
 
 
-def start_navigator(launch, model: Path, *params: str, params_file: Path | None = None) -> subprocess.Popen:
-    args = [*executable("navigator"), "--ros-args"]
+def start_navigator(launch, model: Path, *params: str, params_file: Path | None = None,
+                    prefix: tuple[str, ...] = ()) -> subprocess.Popen:
+    args = [*prefix, *executable("navigator"), "--ros-args"]
     if params_file is not None:
         args += ["--params-file", str(params_file)]
     args += ["-p", f"model_path:={model}", "-p", f"stale_timeout:={STALE_TIMEOUT}"]
@@ -244,6 +245,38 @@ def test_scans_in_commands_out_then_stale_input_stops_and_recovers(launch, rig, 
     assert rig.until(lambda: rig.commands[-1][1:] == (0.0, 0.0), timeout=2.0)
     out = proc.communicate(timeout=10)[0]
     assert out.count("stale-input: no") == 1, out  # logged once per state change, not per tick
+
+
+# What a job started with `cmd &` from a script (or a non-interactive shell) starts as: SIGINT ignored.
+SIGINT_IGNORED = ("sh", "-c", "trap '' INT; exec \"$@\"", "sh")
+
+
+def test_sigint_stops_a_navigator_that_inherited_sigint_ignored(launch, rig, model):
+    """bench/navigator_latency.py run as a background job: its navigator spun on after the SIGINT and was
+    killed 10 s later (the scans before it did not matter; how it was started did). Python installs its
+    KeyboardInterrupt handler only when SIGINT starts at SIG_DFL; rclpy's own handlers (off in run_node) take
+    SIGINT whatever it inherited, and so must run_node's. Exits measured here: 0.7-1.3 s on a loaded machine."""
+    ignored = subprocess.run([*SIGINT_IGNORED, "grep", "^SigIgn:", "/proc/self/status"],
+                             capture_output=True, text=True, check=True).stdout
+    assert int(ignored.split()[1], 16) & 1 << (2 - 1), ignored  # the prefix really starts it with SIGINT ignored
+    proc = start_navigator(launch, model, "goal_x:=100.0", "goal_y:=0.0", prefix=SIGINT_IGNORED)
+    rig.connected()
+    period, next_scan = 1 / 40, time.monotonic()
+    for _ in range(200):  # 5 s of lidar + odometry at 40 Hz, as the bench streams it
+        rig.odom_pub.publish(odom_message())
+        rig.scan_pub.publish(rig.scan)
+        next_scan += period
+        while (left := next_scan - time.monotonic()) > 0:
+            rclpy.spin_once(rig.node, timeout_sec=left)
+    assert len(rig.commands) >= 150 and rig.state() == "navigating", (len(rig.commands), rig.status)
+    assert any(v > 0.0 for _, v, _ in rig.commands)
+    proc.send_signal(2)  # the rig keeps playing at 20 Hz: the last word must still be the stop
+    sent = time.monotonic()
+    assert rig.until(lambda: proc.poll() is not None, timeout=3.0), "navigator ignored SIGINT"
+    exited = time.monotonic() - sent
+    rig.playing = False
+    assert rig.until(lambda: rig.commands[-1][1:] == (0.0, 0.0), timeout=2.0), rig.commands[-3:]
+    assert proc.returncode == 0 and exited < 3.0, (proc.returncode, exited, proc.communicate()[0][-2000:])
 
 
 @pytest.mark.parametrize("bad", [

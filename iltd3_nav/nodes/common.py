@@ -118,6 +118,8 @@ def run_node(
     ``status(node)``.
     """
     stopping: list[int] = []
+    # Installed whatever the signals inherited, as rclpy's own handlers are: a job started in the background
+    # (`cmd &` from a script) starts with SIGINT ignored, and Python then installs no KeyboardInterrupt handler.
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda number, frame: stopping.append(number))
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
