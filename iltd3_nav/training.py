@@ -416,7 +416,8 @@ def build_parser() -> argparse.ArgumentParser:
                         ("learning_starts", "transitions before the first update"),
                         ("updates_per_step", "gradient updates per transition"),
                         ("critic_warmup", "il-td3 warm start: critic-only updates before the first actor update"),
-                        ("il_regularization", "il-td3: TD3+BC alpha anchoring the TD3 actor to the IL actor (0: off)"),
+                        ("il_regularization", "il-td3: TD3+BC alpha anchoring the TD3 actor to the IL actor (0: the "
+                                              "paper's plain actor loss)"),
                         ("bc_epochs", "behaviour-cloning epochs"), ("bc_lr", "behaviour-cloning learning rate")):
         value = getattr(defaults, name)
         hyper.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value, help=help_)

@@ -267,7 +267,7 @@ def test_behaviour_cloning_fits_windows_for_a_recurrent_actor():
 def test_il_regularization_anchors_the_actor_loss_to_the_il_actor():
     torch.manual_seed(0)
     il = Actor(NetworkConfig(hidden=(32, 32)))
-    plain = ActorCritic(AgentConfig(algorithm="il-td3", **SMALL), il_actor=il)
+    plain = ActorCritic(AgentConfig(algorithm="il-td3", il_regularization=0.0, **SMALL), il_actor=il)
     anchored = ActorCritic(AgentConfig(algorithm="il-td3", il_regularization=2.5, **SMALL), il_actor=il)
     anchored.actor.load_state_dict(plain.actor.state_dict())
     anchored.critics.load_state_dict(plain.critics.state_dict())

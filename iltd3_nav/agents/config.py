@@ -41,9 +41,10 @@ class AgentConfig:
     critic_warmup: int = 2000
     """il-td3 with warm_start: critic-only updates before the actor's first (a fresh critic's gradient would
     undo the warm start)."""
-    il_regularization: float = 0.0
+    il_regularization: float = 2.5
     """il-td3: alpha of a TD3+BC-style actor loss, -alpha Q / mean|Q| + (pi - pi_IL)^2, which keeps the TD3-LSTM
-    actor near the IL actor unless the critic clearly prefers otherwise (0: the plain actor loss)."""
+    actor near the IL actor unless the critic clearly prefers otherwise (0: the paper's plain actor loss). 2.5 is
+    TD3+BC's alpha; without the anchor the warm-started actor collapsed within ~30 episodes of its first update."""
     bc_lr: float = 1e-3
     bc_epochs: int = 30
     bc_batch_size: int = 256
