@@ -162,7 +162,7 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
     drives (with DART noise), then ``dagger_rounds`` rounds in which the clone drives and the teacher labels;
     each round refits on all data. Returns the clone and the simulator demonstrations (none from bags).
     Writes bc.csv (epoch losses per round) and demonstrations.json (pairs, teacher/clone outcomes per round)."""
-    states, actions, rounds, losses = [], [], [], []
+    rounds, losses = [], []
     recorded: list[Demonstrations] = []
     actor: Actor | None = None
     if run.bags:
@@ -177,16 +177,13 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
                 make_expert(), make_env(world, run, seed=seed), max(1, run.demo_steps // len(run.worlds)),
                 driver=None if actor is None else actor_driver(actor, run.num_envs),
                 execute_noise=run.execute_noise if actor is None else 0.0, seed=seed, progress=progress)
-            s, a = demos.pairs()
-            states.append(s)
-            actions.append(a)
             recorded.append(demos)
             outcomes += demos.outcomes
-        actor, round_losses = train_bc(np.concatenate(states), np.concatenate(actions), agent, seed=run.seed,
-                                       progress=progress)
+        states, actions = (np.concatenate(part) for part in zip(*(d.pairs() for d in recorded), strict=True))
+        actor, round_losses = train_bc(states, actions, agent, seed=run.seed, progress=progress)
         losses += [(round_, epoch, loss) for epoch, loss in enumerate(round_losses)]
         rounds.append({"round": round_, "driver": "teacher" if round_ == 0 else "clone",
-                       "pairs": int(sum(len(x) for x in states)),
+                       "pairs": len(states),
                        "outcomes": {o: outcomes.count(o) for o in sorted(set(outcomes))}})
     with (out / "bc.csv").open("w", newline="") as f:
         writer = csv.writer(f)

@@ -46,19 +46,14 @@ class Demonstrations:
         return self.obs.reshape(-1, self.obs.shape[-1]), self.action.reshape(-1, self.action.shape[-1])
 
     def windows(self, history: int) -> tuple[np.ndarray, np.ndarray]:
-        """Each pair's window of the last ``history`` states (N, H, D) and its mask (N, H), in ``pairs`` order.
-
-        Masked at episode starts exactly as the replay buffer and the runtime mask, so an LSTM actor cloned
-        on these windows sees at run time what it saw here.
-        """
+        """Each pair's window of the last ``history`` states (N, H, D) and its mask (N, H), in ``pairs`` order:
+        the windows the replay buffer rebuilds (the runtime and ``HistoryWindow`` mask the same way), so an LSTM
+        actor cloned on them sees at run time what it saw here."""
         steps, envs, dim = self.obs.shape
-        seq = np.zeros((steps, envs, history, dim), np.float32)
-        valid = np.zeros((steps, envs, history), bool)
-        for back in range(min(history, steps)):
-            ok = self.episode_step[back:] >= back
-            seq[back:, :, history - 1 - back] = np.where(ok[..., None], self.obs[:steps - back], 0.0)
-            valid[back:, :, history - 1 - back] = ok
-        return seq.reshape(-1, history, dim), valid.reshape(-1, history)
+        buffer = ReplayBuffer(envs, steps * envs, dim, self.action.shape[-1], history)
+        self.fill(buffer)
+        seq, valid, _ = buffer.windows(np.tile(np.arange(envs), steps), np.repeat(np.arange(steps), envs))
+        return seq, valid
 
     def fill(self, buffer: ReplayBuffer) -> None:
         """Append the executed transitions, in order, to a replay buffer with one ring per env of this run."""
