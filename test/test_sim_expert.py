@@ -74,3 +74,24 @@ def test_the_teacher_keeps_wider_of_static_obstacles_than_the_expert():
         assert sum(t.outcome == "reached" for t in trajectories) >= 5, name
         clearance[name] = min(t.min_clearance for t in trajectories)
     assert clearance["teacher"] > 0.15 > clearance["expert"]
+
+
+GAPS = world_from_dict({"name": "gaps", "bounds": [0, 0, 8, 8], "time_limit": 60.0,
+                        # a wall across the room with a 0.8 m gap (west) and a 1.2 m doorway (east)
+                        "walls": [[0, 4, 2.0, 4], [2.8, 4, 5.8, 4], [7.0, 4, 8, 4]],
+                        "runs": [{"start": [2.4, 2.5, 1.5708], "goal": [2.4, 5.5]}]})
+
+
+def test_the_teachers_field_plans_only_where_it_keeps_its_margin():
+    # Through the 0.8 m gap the robot (0.2 m) keeps 0.2 m from each side: fine for the expert's 0.06 m margin,
+    # not for the teacher's 0.25 m. Planning through it anyway stalled the teacher in front of it.
+    start = np.array([2.4, 2.5])
+    lengths = {}
+    for name, controller in (("teacher", teaching_expert()), ("expert", ExpertController())):
+        controller.reset(VecNavEnv(GAPS, 1, beams=90, autoreset=False))
+        field = controller.expert.field
+        lengths[name] = field.compute(np.array([[2.4, 5.5]]))[0][field.cell(start)]
+    assert lengths["expert"] < 3.5 < 6.0 < lengths["teacher"] < 12.0  # through the gap vs round by the doorway
+    trajectory = run_episodes(teaching_expert(), GAPS, [0], beams=90)[0]
+    assert trajectory.outcome == "reached"
+    assert trajectory.poses[:, 0].max() > 5.8  # it went east, through the doorway

@@ -5,8 +5,9 @@ position and velocity - and drives like a careful teleoperator: smooth commands,
 limits. Two layers:
 
 1. A geodesic cost-to-go field to the goal over a 0.1 m grid of the static map (wavefront relaxation; cells
-   nearer to walls than the robot radius are blocked, cells within ``comfort`` of them cost more, so paths keep
-   off walls and still fit the 0.8 m gap).
+   where the robot would come within the local planner's static margin of a wall are blocked, cells within
+   ``comfort`` of them cost more, so paths keep off walls; the default expert's paths still fit the 0.8 m gap).
+   The field and the planner must agree: a path the planner refuses to follow stalls the robot in front of it.
 2. A local planner that rolls the commands reachable from the previous one (a dynamic window over a fan of
    constant (v, w)) out as arcs for ``horizon`` s, drops those that come within a margin of static obstacles or
    of the moving discs' predicted positions (the simulator's ground truth: loops followed ahead), penalises
@@ -33,10 +34,12 @@ BLOCKED = 1e6
 
 
 class CostField:
-    """Cost-to-go fields of several goals over one world's static map, computed as one batched relaxation."""
+    """Cost-to-go fields of several goals over one world's static map, computed as one batched relaxation.
+
+    Cells where the robot (``radius``) would be within ``margin`` of the static map are blocked."""
 
     def __init__(self, world: World, radius: float, resolution: float = 0.1, comfort: float = 0.35,
-                 comfort_cost: float = 2.0) -> None:
+                 comfort_cost: float = 2.0, margin: float = 0.02) -> None:
         x0, y0, x1, y1 = world.bounds
         self.origin = np.array([x0, y0])
         self.resolution = resolution
@@ -45,7 +48,7 @@ class CostField:
         centres = self.origin + np.stack([cols, rows], axis=-1) * resolution
         self.clearance = world.static_clearance(centres)
         gap = self.clearance - radius
-        self.cell_cost = np.where(gap > 0.02, 1.0 + comfort_cost * np.clip(1.0 - gap / comfort, 0.0, 1.0), BLOCKED)
+        self.cell_cost = np.where(gap > margin, 1.0 + comfort_cost * np.clip(1.0 - gap / comfort, 0.0, 1.0), BLOCKED)
 
     def cell(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nearest grid (row, col) of points (..., 2), clipped to the grid."""
@@ -101,7 +104,7 @@ class Expert:
                  dt: float = 0.1, smooth: bool = True) -> None:
         self.world = world
         self.limits = limits or ActionLimits()
-        self.field = CostField(world, radius)
+        self.field = CostField(world, radius, margin=max(0.02, static_margin))
         self.times = np.linspace(horizon / rollout_steps, horizon, rollout_steps)
         self.commands = command_fan(self.limits.v_max, self.limits.w_max, 6, 11, self.limits.v_min)
         self.static_margin, self.moving_margin = static_margin, moving_margin
@@ -220,6 +223,7 @@ def teaching_expert() -> ExpertController:
     step), so the label is not a function of the state; (2) it passes obstacles 0.06 m apart, so a clone's small
     error is a collision. The teacher therefore chooses freely each step (``smooth=False``: the label is a
     function of the state and ground truth alone; the change penalty then reads 0.2 |v|, a mild preference
-    for slower commands) and keeps 0.25 m from static obstacles (and ``comfort`` 1 m from moving discs).
+    for slower commands) and keeps 0.25 m from static obstacles (and ``comfort`` 1 m from moving discs); its
+    field plans with the same margin, so it goes round by a doorway where a gap is too narrow for it.
     """
     return ExpertController(name="teacher", static_margin=0.25, comfort=1.0, smooth=False)
