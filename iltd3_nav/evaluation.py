@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -25,6 +25,10 @@ from iltd3_nav.sim.world import World, WorldError, load_world
 
 class EvaluationError(ValueError):
     """A user mistake in what to evaluate (bad model file, unknown baseline); the message says which."""
+
+
+STANDING_SPEED = 0.1
+"""m/s over its last second below which a robot hit by a disc counts as standing (discs ignore the robot)."""
 
 
 @runtime_checkable
@@ -47,6 +51,10 @@ class Trajectory:
     reward: float
     path_length: float
     min_clearance: float
+    hit: str = ""
+    """What a collision was with: "static" (the map) or "moving" (a disc); "" for other outcomes."""
+    speed_before: float = 0.0
+    """Mean speed (m/s) over the episode's last second: a moving disc ran into a robot that stood if ~0."""
 
 
 @dataclass
@@ -142,14 +150,28 @@ def run_episodes(controller: Controller, world: World | str, runs: list[int], *,
         poses_a, obstacles_a, clearance_a = np.stack(poses), np.stack(obstacles), np.stack(clearance)
         for i, run in enumerate(chunk):
             steps = int(env.steps[i]) + 1
+            last = poses_a[max(0, steps - 1 - round(1.0 / env.dt)):steps, i, :2]
             out.append(Trajectory(run=run, poses=poses_a[:steps, i], obstacles=obstacles_a[:steps, i],
                                   goal=env.goal[i].copy(), outcome=str(env.outcome[i]),
                                   time_s=float(env.elapsed[i]), reward=float(env.episode_return[i]),
                                   path_length=float(env.path_length[i]),
-                                  min_clearance=float(clearance_a[:steps, i].min())))
+                                  min_clearance=float(clearance_a[:steps, i].min()),
+                                  hit=_collision_with(world, env, poses_a[steps - 1, i], obstacles_a[steps - 1, i])
+                                  if env.outcome[i] == "collision" else "",
+                                  speed_before=float(np.sum(np.hypot(*np.diff(last, axis=0).T))
+                                                     / max((len(last) - 1) * env.dt, env.dt))))
     if bar is not None:
         bar.close()
     return out
+
+
+def _collision_with(world: World, env: VecNavEnv, pose: np.ndarray, obstacles: np.ndarray) -> str:
+    """Which is nearer the robot where it collided: the static map or a moving disc."""
+    static = float(world.static_clearance(pose[None, :2])[0])
+    if not env.obstacle_radii.size:
+        return "static"
+    moving = float(np.min(np.hypot(*(obstacles - pose[:2]).T) - env.obstacle_radii))
+    return "moving" if moving < static else "static"
 
 
 def evaluate(controller: Controller, world: World | str = "test", episodes: int = 50, beams: int = 1800,
@@ -189,6 +211,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--dropout-value", choices=sorted(DROPOUT_CODES), default="inf",
                         help="how dropped beams read, like real drivers: inf, zero or nan (default: inf)")
     parser.add_argument("--latency", type=int, default=0, help="sensor latency in control steps (default: 0)")
+    parser.add_argument("--no-moving", action="store_true",
+                        help="remove the world's moving obstacles (same runs): separates getting round the static "
+                             "map from avoiding the discs")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -196,7 +221,10 @@ def main(argv: list[str]) -> int:
         parser.error("need --episodes >= 1, --beams >= 8, --noise >= 0, 0 <= --dropout <= 1, --latency >= 0")
     try:
         controller = make_controller(args.baseline, args.model)
-        result = evaluate(controller, args.world, args.episodes, args.beams, args.seed,
+        world = load_world(args.world)
+        if args.no_moving:
+            world = replace(world, moving=())
+        result = evaluate(controller, world, args.episodes, args.beams, args.seed,
                           progress=not (args.json or args.no_progress), noise_std=args.noise,
                           dropout=args.dropout, dropout_values=(args.dropout_value,),
                           latency_steps=args.latency)
@@ -207,10 +235,14 @@ def main(argv: list[str]) -> int:
         print(json.dumps(result.summary()))
         return 0
     avg_time = "n/a" if result.avg_time_s is None else f"{result.avg_time_s:.1f} s"
-    print(f"{args.model or args.baseline} on {args.world} ({result.episodes} episodes, {args.beams} beams)")
+    print(f"{args.model or args.baseline} on {args.world}{' without its moving obstacles' if args.no_moving else ''}"
+          f" ({result.episodes} episodes, {args.beams} beams)")
     print(f"  success rate     {100 * result.success_rate:.1f} %")
     print(f"  avg time (succ.) {avg_time}")
     print(f"  avg reward       {result.avg_reward:.1f}")
-    print(f"  collisions       {result.collisions}")
+    rammed = [t for t in result.trajectories if t.hit == "moving"]
+    stood = sum(t.speed_before < STANDING_SPEED for t in rammed)
+    print(f"  collisions       {result.collisions} ({result.collisions - len(rammed)} with the static map, "
+          f"{len(rammed)} with a moving disc, {stood} of those while the robot stood)")
     print(f"  timeouts         {result.timeouts}")
     return 0

@@ -88,3 +88,34 @@ def test_cli_rejects_bad_numbers(capsys):
     with pytest.raises(SystemExit) as info:
         evaluation.main(["--baseline", "dwa", "--episodes", "0"])
     assert info.value.code == 2
+
+
+class FullAhead:
+    def reset(self, env):
+        pass
+
+    def act(self, obs, env):
+        return np.tile([1.0, 0.0], (env.num_envs, 1))
+
+
+CROSSED = {**ROOM, "time_limit": 20.0, "runs": [{"start": [1, 3, 0], "goal": [5, 5]}],
+           # one disc patrols through the start; the box stands 1.5 m ahead of it
+           "moving": [{"radius": 0.25, "speed": 0.5, "waypoints": [[1, 0.5], [1, 5.5]], "phase": 0.3}]}
+
+
+def test_collisions_say_what_was_hit_and_whether_the_robot_stood():
+    world = world_from_dict(CROSSED)
+    rammed = evaluate(Standstill(), world, episodes=1, beams=90).trajectories[0]
+    assert rammed.outcome == "collision" and rammed.hit == "moving" and rammed.speed_before < 0.01
+    crashed = evaluate(FullAhead(), world_from_dict({**CROSSED, "moving": []}), episodes=1, beams=90).trajectories[0]
+    assert crashed.outcome == "collision" and crashed.hit == "static" and crashed.speed_before > 0.4
+    assert evaluate(Standstill(), world_from_dict(ROOM), episodes=1, beams=90).trajectories[0].hit == ""
+
+
+def test_cli_no_moving_drops_the_discs(tmp_path, capsys):
+    path = tmp_path / "crossed.yaml"
+    path.write_text(yaml.safe_dump(CROSSED))
+    assert evaluation.main(["--baseline", "dwa", "--world", str(path), "--episodes", "1", "--beams", "90",
+                            "--no-moving", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "without its moving obstacles" in out and "0 with a moving disc" in out
