@@ -5,9 +5,10 @@ position and velocity - and drives like a careful teleoperator: smooth commands,
 limits. Two layers:
 
 1. A geodesic cost-to-go field to the goal over a 0.1 m grid of the static map (wavefront relaxation; cells
-   where the robot would come within the local planner's static margin of a wall are blocked, cells within
-   ``comfort`` of them cost more, so paths keep off walls; the default expert's paths still fit the 0.8 m gap).
-   The field and the planner must agree: a path the planner refuses to follow stalls the robot in front of it.
+   where the robot would come within ``plan_margin`` of a wall are blocked, cells within ``comfort`` of them cost
+   more, so paths keep off walls and the default expert's still fit the 0.8 m gap). ``plan_margin`` must be at
+   least the local planner's ``static_margin`` wherever that margin closes a gap: a path the planner refuses to
+   follow stalls the robot in front of it.
 2. A local planner that rolls the commands reachable from the previous one (a dynamic window over a fan of
    constant (v, w)) out as arcs for ``horizon`` s, drops those that come within a margin of static obstacles or
    of the moving discs' predicted positions (the simulator's ground truth: loops followed ahead), penalises
@@ -101,10 +102,10 @@ class Expert:
     def __init__(self, world: World, radius: float = 0.2, limits: ActionLimits | None = None, *,
                  horizon: float = 3.0, rollout_steps: int = 20, static_margin: float = 0.06,
                  moving_margin: float = 0.15, comfort: float = 0.6, lookahead: float = 0.5,
-                 dt: float = 0.1, smooth: bool = True) -> None:
+                 dt: float = 0.1, smooth: bool = True, plan_margin: float = 0.02) -> None:
         self.world = world
         self.limits = limits or ActionLimits()
-        self.field = CostField(world, radius, margin=max(0.02, static_margin))
+        self.field = CostField(world, radius, margin=plan_margin)
         self.times = np.linspace(horizon / rollout_steps, horizon, rollout_steps)
         self.commands = command_fan(self.limits.v_max, self.limits.w_max, 6, 11, self.limits.v_min)
         self.static_margin, self.moving_margin = static_margin, moving_margin
@@ -226,4 +227,4 @@ def teaching_expert() -> ExpertController:
     for slower commands) and keeps 0.25 m from static obstacles (and ``comfort`` 1 m from moving discs); its
     field plans with the same margin, so it goes round by a doorway where a gap is too narrow for it.
     """
-    return ExpertController(name="teacher", static_margin=0.25, comfort=1.0, smooth=False)
+    return ExpertController(name="teacher", static_margin=0.25, plan_margin=0.25, comfort=1.0, smooth=False)
