@@ -10,7 +10,8 @@ Node logs go to the output folder.
 Two routes through the unseen test world. ``tour`` (default): a fixed waypoint tour, legs of 1.5-3.4 m through
 both halves and the doorway, the way a mapless local planner is used behind a global planner that hands it
 waypoints; each leg starts at its waypoint facing the next (a leg that failed restarts the robot there, as an
-operator would carry it), and the moving obstacles keep their time across legs. ``runs``: the benchmark's fixed
+operator would carry it), and the moving obstacles keep their time across legs (the operator puts the robot down
+only once every patrolling disc is 0.5 m clear of the waypoint). ``runs``: the benchmark's fixed
 start/goal runs (5-14 m, most across the dividing wall), the ones ``iltd3 evaluate`` scores.
 
 Everything runs on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on its own ROS domain, so the demo's
@@ -107,10 +108,28 @@ def parse_args(argv: list[str]) -> Options:
     return Options(args.route, runs, args.speed_up, args.model.resolve(), args.out, args.beams, domain)
 
 
-def tour_leg(leg: int, t0: float) -> dict:
-    """The /sim/reset request of tour leg ``leg``: from its waypoint, facing the next, obstacles at ``t0``."""
+START_CLEARANCE = 0.5
+"""Gap (m) every patrolling disc keeps from the robot when a tour leg starts (the env's rule for sampled starts)."""
+
+
+def tour_leg(leg: int, t0: float, world: World | None = None) -> dict:
+    """The /sim/reset request of tour leg ``leg``: from its waypoint, facing the next, obstacles at ``t0``, or
+    at the first time after it (0.5 s steps) at which the discs that patrol loops are ``START_CLEARANCE`` clear
+    of the waypoint: an operator waits for a disc to pass before putting the robot down on its path."""
+    from iltd3_nav.sim.env import VecNavEnv
+    from iltd3_nav.sim.world import Run
+
     (x, y), goal = TOUR[leg], TOUR[leg + 1]
-    return {"start": [x, y, math.atan2(goal[1] - y, goal[0] - x)], "goal": list(goal), "t0": t0}
+    start = (x, y, math.atan2(goal[1] - y, goal[0] - x))
+    env = VecNavEnv(world or load_world(WORLD), 1, beams=8, autoreset=False)
+    patrols = np.array([m.area is None for m in env.world.moving], dtype=bool)
+    for wait in np.arange(0.0, 60.0, 0.5):
+        env.reset(options={"runs": [Run(start, goal, t0 + wait)]})
+        gap = (np.hypot(*(env.obstacle_positions[0, patrols] - start[:2]).T) - env.obstacle_radii[patrols]
+               - env.radius[0])
+        if not gap.size or gap.min() > START_CLEARANCE:
+            return {"start": list(start), "goal": list(goal), "t0": t0 + float(wait)}
+    return {"start": list(start), "goal": list(goal), "t0": t0}
 
 
 def executable(name: str) -> str:
@@ -318,9 +337,9 @@ def run_demo(options: Options) -> int:
         clock = 0.0  # tour: obstacle time carried over from leg to leg
         with tqdm(options.runs, unit="goal", desc="demo", file=sys.stderr, leave=False) as bar:
             for run in bar:
-                request = tour_leg(run, clock) if options.route == "tour" else {"run": run}
+                request = tour_leg(run, clock, world) if options.route == "tour" else {"run": run}
                 trajectory, report = operator.drive(run, request, world, options.speed_up, nodes)
-                clock += report["time_s"]
+                clock = request.get("t0", 0.0) + report["time_s"]
                 trajectories.append(trajectory)
                 results.append({label: run, **{k: report[k] for k in ("outcome", "time_s", "path_length_m",
                                                                      "min_clearance_m", "start", "goal")}})

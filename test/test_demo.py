@@ -60,6 +60,26 @@ def test_the_tour_chains_its_legs_through_free_space(tmp_path):
     assert np.isclose(leg["start"][2], np.arctan2(heading[1], heading[0]))
 
 
+def test_a_tour_leg_waits_for_a_patrolling_disc_to_leave_its_start():
+    from iltd3_nav.demo import START_CLEARANCE, TOUR, tour_leg
+    from iltd3_nav.sim import Run, VecNavEnv
+
+    # waypoint 6 lies in the doorway, on the north-south patrol of a disc that ignores the robot; at t0 = 0 the
+    # disc is next to it (placing the robot there collided within 0.1 s)
+    env = VecNavEnv("test", 1, beams=8, autoreset=False)
+
+    def patrol_gap(t0: float) -> float:
+        env.reset(options={"runs": [Run((*TOUR[6], 0.0), TOUR[7], t0)]})
+        patrols = [m.area is None for m in env.world.moving]
+        return float(np.min(np.hypot(*(env.obstacle_positions[0, patrols] - TOUR[6]).T)
+                            - env.obstacle_radii[patrols] - env.radius[0]))
+
+    assert patrol_gap(0.0) < START_CLEARANCE
+    leg = tour_leg(6, 0.0)
+    assert 0.0 < leg["t0"] < 30.0 and patrol_gap(leg["t0"]) > START_CLEARANCE
+    assert tour_leg(0, 12.5)["t0"] == 12.5  # a clear start is not delayed
+
+
 @pytest.mark.ros
 def test_demo_drives_goals_and_writes_its_figure_and_results(ros_env, tmp_path):
     """Two tour legs with an untrained policy (whatever it does, the demo must run each leg to its end)."""
