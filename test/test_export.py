@@ -99,6 +99,17 @@ SHIPPED_RUNS = (32, 45)
 figure is the README's (``iltd3 evaluate --model models/iltd3.pt``)."""
 
 
+@pytest.mark.parametrize("algorithm", ["il", "ddpg", "td3", "td3-lstm"])
+def test_shipped_baselines_are_the_trained_policies_they_are_named_after(algorithm):
+    policy = NavigationPolicy.load(SHIPPED.with_name(f"{algorithm}.pt"))
+    meta = policy.metadata
+    assert meta["algorithm"] == algorithm and "untrained" not in meta
+    assert meta["history"] == (4 if algorithm == "td3-lstm" else 1)
+    v, w = policy.act(np.full(360, 2.0), -np.pi, 2 * np.pi / 360, 0.1, 12.0, pose=(0.0, 0.0, 0.0),
+                      goal=(3.0, 0.0), stamp=0.0)
+    assert np.isfinite([v, w]).all()
+
+
 def test_shipped_model_is_a_trained_il_td3_policy():
     policy = NavigationPolicy.load(SHIPPED)
     meta = policy.metadata
