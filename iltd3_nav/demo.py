@@ -122,14 +122,14 @@ def tour_leg(leg: int, t0: float, world: World | None = None) -> dict:
     (x, y), goal = TOUR[leg], TOUR[leg + 1]
     start = (x, y, math.atan2(goal[1] - y, goal[0] - x))
     env = VecNavEnv(world or load_world(WORLD), 1, beams=8, autoreset=False)
+    env.reset(options={"runs": [Run(start, goal, t0)]})
     patrols = np.array([m.area is None for m in env.world.moving], dtype=bool)
-    for wait in np.arange(0.0, 60.0, 0.5):
-        env.reset(options={"runs": [Run(start, goal, t0 + wait)]})
-        gap = (np.hypot(*(env.obstacle_positions[0, patrols] - start[:2]).T) - env.obstacle_radii[patrols]
-               - env.radius[0])
-        if not gap.size or gap.min() > START_CLEARANCE:
-            return {"start": list(start), "goal": list(goal), "t0": t0 + float(wait)}
-    return {"start": list(start), "goal": list(goal), "t0": t0}
+    waits = np.arange(0.0, 60.0, 0.5)
+    tracks = env.predict_obstacles(waits)[0][:, patrols]  # (waits, patrols, 2): exact for loop followers
+    gap = np.hypot(*np.moveaxis(tracks - start[:2], -1, 0)) - env.obstacle_radii[patrols] - env.radius[0]
+    clear = np.flatnonzero(np.all(gap > START_CLEARANCE, axis=-1))
+    wait = float(waits[clear[0]]) if clear.size else 0.0
+    return {"start": list(start), "goal": list(goal), "t0": t0 + wait}
 
 
 def executable(name: str) -> str:
