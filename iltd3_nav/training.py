@@ -187,7 +187,7 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
                        "outcomes": {o: outcomes.count(o) for o in sorted(set(outcomes))}})
     with (out / "bc.csv").open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["round", "epoch", "mse"])
+        writer.writerow(["round", "epoch", "loss"])
         writer.writerows(losses)
     (out / "demonstrations.json").write_text(json.dumps(
         {"pairs": rounds[-1]["pairs"], "rounds": rounds}, indent=2))
@@ -415,7 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
                         ("critic_warmup", "il-td3 warm start: critic-only updates before the first actor update"),
                         ("il_regularization", "il-td3: TD3+BC alpha anchoring the TD3 actor to the IL actor (0: the "
                                               "paper's plain actor loss)"),
-                        ("bc_epochs", "behaviour-cloning epochs"), ("bc_lr", "behaviour-cloning learning rate")):
+                        ("bc_epochs", "behaviour-cloning epochs"), ("bc_lr", "behaviour-cloning learning rate"),
+                        ("bc_mode_width", "0: clone by MSE (the paper's); > 0: a mode-seeking loss of this width "
+                                          "that commits to one of the teacher's choices instead of their mean")):
         value = getattr(defaults, name)
         hyper.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value, help=help_)
     hyper.add_argument("--hidden", type=int, nargs="+", default=list(defaults.hidden),

@@ -171,6 +171,23 @@ def test_behaviour_cloning_fits_a_known_policy():
     assert np.abs(predicted - truth).mean() < 0.1
 
 
+@pytest.mark.parametrize("mode_width", [0.0, 0.2])
+def test_a_mode_seeking_clone_commits_to_a_side_where_mse_averages_left_and_right(mode_width):
+    """A teacher that turns hard left or hard right, unobservably, in the same states: MSE learns "straight on"
+    (the stall in front of an obstacle), the mode-seeking loss commits to a turn."""
+    rng = np.random.default_rng(0)
+    states = rng.uniform(-1, 1, (4000, 38)).astype(np.float32)
+    actions = np.stack([np.zeros(4000), rng.choice([-1.0, 1.0], 4000)], axis=1).astype(np.float32)
+    actor, _ = train_bc(states, actions, AgentConfig(algorithm="il", bc_epochs=15, hidden=(64, 64),
+                                                     bc_mode_width=mode_width), progress=False)
+    held_out = torch.as_tensor(rng.uniform(-1, 1, (500, 38)).astype(np.float32))[:, None]
+    turn = actor(held_out, torch.ones(500, 1, dtype=torch.bool)).detach().numpy()[:, 1]
+    if mode_width == 0:
+        assert np.median(np.abs(turn)) < 0.3
+    else:
+        assert np.median(np.abs(turn)) > 0.8
+
+
 def demonstrations(steps: int = 12, envs: int = 2, seed: int = 0) -> Demonstrations:
     """Random demonstrations whose episodes last 5 steps in env 0, 4 in env 1, ..."""
     rng = np.random.default_rng(seed)

@@ -115,10 +115,24 @@ def collect_demonstrations(controller, env, steps: int, *, driver: Driver | None
     return Demonstrations(**{k: np.stack(v) for k, v in record.items()}, outcomes=outcomes)
 
 
+def imitation_loss(predicted: torch.Tensor, target: torch.Tensor, mode_width: float = 0.0) -> torch.Tensor:
+    """MSE (``mode_width`` 0), or the mode-seeking correntropy loss mean(1 - exp(-|e|^2 / 2 sigma^2)) scaled by
+    2 sigma^2, which is MSE for errors well inside sigma and flat beyond: labels far from the prediction (the other
+    side of a two-way choice) stop pulling it, so the minimiser is a mode of the teacher's actions, not their mean."""
+    if mode_width <= 0:
+        return functional.mse_loss(predicted, target)
+    scale = 2.0 * mode_width**2
+    return scale * (1.0 - torch.exp(-(predicted - target).pow(2).sum(-1) / scale)).mean()
+
+
 def train_bc(states: np.ndarray, actions: np.ndarray, config: AgentConfig | None = None, *, seed: int = 0,
              progress: bool = True, network: NetworkConfig | None = None,
              valid: np.ndarray | None = None) -> tuple[Actor, list[float]]:
-    """Fit an actor to (state, action) pairs by MSE; returns it and the mean loss of each epoch.
+    """Fit an actor to (state, action) pairs; returns it and the mean loss of each epoch.
+
+    The loss is ``imitation_loss`` with ``config.bc_mode_width``; a mode-seeking width is reached by annealing
+    geometrically from 1 (close to MSE for actions in [-1, 1]) over the epochs, so the fit first finds the mean
+    and then settles on the nearest mode instead of stalling where every label is beyond the width.
 
     ``states`` (N, D) for the feed-forward IL actor (the default ``network``), or windows (N, H, D) with their
     mask ``valid`` (N, H) for a recurrent ``network`` (IL-TD3's warm start of its TD3-LSTM actor).
@@ -134,12 +148,13 @@ def train_bc(states: np.ndarray, actions: np.ndarray, config: AgentConfig | None
     generator = torch.Generator().manual_seed(seed)
     losses = []
     desc = "behaviour cloning" + (" (with history)" if actor.encoder is not None else "")
-    for _ in tqdm(range(config.bc_epochs), desc=desc, unit="epoch", disable=not progress):
+    for epoch in tqdm(range(config.bc_epochs), desc=desc, unit="epoch", disable=not progress):
+        width = config.bc_mode_width ** (epoch / max(1, config.bc_epochs - 1)) if config.bc_mode_width > 0 else 0.0
         order = torch.randperm(len(x), generator=generator)
         total = 0.0
         for start in range(0, len(x), config.bc_batch_size):
             idx = order[start:start + config.bc_batch_size]
-            loss = functional.mse_loss(actor(x[idx], mask[idx]), y[idx])
+            loss = imitation_loss(actor(x[idx], mask[idx]), y[idx], width)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

@@ -48,6 +48,10 @@ class AgentConfig:
     bc_lr: float = 1e-3
     bc_epochs: int = 30
     bc_batch_size: int = 256
+    bc_mode_width: float = 0.0
+    """0: clone by MSE (the paper's L(theta)), which learns the mean of the teacher's actions in a state. > 0:
+    a mode-seeking loss of this width (``bc.imitation_loss``): where the teacher turns hard left in some
+    visits of a state and hard right in others, MSE learns "do not turn"; this commits to one of them."""
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
