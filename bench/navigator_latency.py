@@ -1,18 +1,24 @@
 """Scan-publish -> cmd_vel-receive latency of the running navigator over real DDS, beside a do-nothing relay.
 
-    python bench/navigator_latency.py [--beams 360 1800] [--rates 10 40] [--scans 1000] [--model PATH]
+    python bench/navigator_latency.py [--beams 360 1800] [--rates 10 40] [--scans 1000] [--executors events single]
+                                      [--model PATH]
 
-Run it through the ROS environment (``source .venv/bin/activate && export AMENT_PREFIX_PATH=$VIRTUAL_ENV &&
-source install/setup.bash``). It starts the navigator (the installed executable, as ``ros2 run`` would) and,
-as the baseline, an echo relay process (this file with ``--echo``: LaserScan in, zero Twist out, no work) on a
-private ROS_DOMAIN_ID over loopback. For each beam count and rate it publishes odometry + a LaserScan (360 deg,
-a wall at 3 m: the robot navigates, never stops) every 1/rate s and waits for the command that answers it.
+Run it through the ROS environment (``source env.sh``). It starts one navigator per ``--executors`` entry (the
+installed executable, as ``ros2 run`` would, with ``--executor``: ``events`` is rclpy's C++
+EventsExecutor, ``single`` the Python SingleThreadedExecutor; each on its own /bench/<executor>/ topics) and,
+as the baseline, an echo relay process (this file with ``--echo``: LaserScan in, zero Twist out, no work; spun
+by ``rclpy.spin``, i.e. a SingleThreadedExecutor) on a private ROS_DOMAIN_ID over loopback. For each beam count
+and rate it publishes odometry + a LaserScan (360 deg, a wall at 3 m: the robot navigates, never stops) every
+1/rate s to each navigator in turn and waits for the command that answers it. Each target's commands are
+counted on their own topic: an idle navigator's watchdog stops (20 Hz while its input is stale) never count as
+another target's answers.
 
 Per configuration it prints p50 / p99 / max latency over ``--scans`` scans (after 50 warm-up scans), how many
 scans got no answer inside their period (``missed``), how many commands never came (``dropped`` = scans -
 commands received, after a final drain), and the target process's CPU time per scan (from /proc, utime +
 stime). The echo relay runs once per beam count at the highest rate: what DDS and rclpy cost without the
-navigator; the navigator/echo ratio is printed. Target (issue 5): p99 < 2 ms, nothing dropped at 40 Hz.
+navigator; the navigator/echo ratio is printed for each executor. Target (issue 5): p99 < 2 ms, nothing
+dropped at 40 Hz.
 Last, without DDS, it times in this process one odometry + scan handling of a navigator node and, within it,
 the policy's act() and the safety layer's scan check: where the navigator's share of the latency goes.
 """
@@ -40,6 +46,7 @@ CONNECT_TIMEOUT_S = 60.0
 @dataclass
 class Result:
     target: str
+    executor: str
     beams: int
     rate_hz: float
     scans: int
@@ -61,6 +68,7 @@ def echo_main() -> int:
     """The baseline: answers every scan on /bench/echo/scan with a zero Twist on /bench/echo/cmd_vel."""
     import rclpy
     from geometry_msgs.msg import Twist
+    from rclpy.executors import ExternalShutdownException
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import LaserScan
 
@@ -71,7 +79,7 @@ def echo_main() -> int:
                              qos_profile_sensor_data)
     try:
         rclpy.spin(node)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):  # SIGINT: rclpy's handler shuts the context down
         pass
     finally:
         node.destroy_node()
@@ -79,17 +87,24 @@ def echo_main() -> int:
     return 0
 
 
-def navigator_command() -> list[str]:
+def navigator_command(model: Path, executor: str) -> list[str]:
     """The installed navigator (as ``ros2 run`` resolves it), else the module from this source tree."""
     try:
         from ament_index_python.packages import get_package_prefix
 
         path = Path(get_package_prefix("iltd3_nav")) / "lib" / "iltd3_nav" / "navigator"
-        if path.exists():
-            return [str(path)]
+        command = [str(path)] if path.exists() else None
     except Exception:  # not in the ament index: fall back to the source tree
-        pass
-    return [sys.executable, "-m", "iltd3_nav.nodes.navigator"]
+        command = None
+    prefix = f"/bench/{executor}"
+    return [*(command or [sys.executable, "-m", "iltd3_nav.nodes.navigator"]), "--executor", executor, "--ros-args",
+            "-r", f"__node:=navigator_{executor}", "-p", f"model_path:={model}", "-p", "goal_x:=100.0",
+            "-p", "goal_y:=0.0", "-p", f"scan_topic:={prefix}/scan", "-p", f"odom_topic:={prefix}/odom",
+            "-p", f"cmd_vel_topic:={prefix}/cmd_vel"]
+
+
+def target_name(target: str, executor: str) -> str:
+    return f"{target}/{executor}" if target == "navigator" else target
 
 
 def bench_messages(beams: int):
@@ -108,9 +123,10 @@ def bench_messages(beams: int):
 
 
 class Bench:
-    """The publishing/receiving side, in this process."""
+    """The publishing/receiving side, in this process: per target (``target_name``), a scan and an odometry
+    publisher and a command subscription on that target's topics (``prefixes``)."""
 
-    def __init__(self) -> None:
+    def __init__(self, prefixes: dict[str, str]) -> None:
         import rclpy
         from geometry_msgs.msg import Twist
         from nav_msgs.msg import Odometry
@@ -122,63 +138,67 @@ class Bench:
         self.node = rclpy.create_node("navigator_latency_bench")
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        self.received: list[float] = []
-        self.count = 0
+        self.prefixes = prefixes
+        self.received: dict[str, list[float]] = {name: [] for name in prefixes}
+        self.count = dict.fromkeys(prefixes, 0)
         self.pubs, self.subs = {}, []
-        for target, prefix in (("navigator", ""), ("echo", "/bench/echo")):
-            self.pubs[target] = (self.node.create_publisher(LaserScan, f"{prefix}/scan", qos_profile_sensor_data),
-                                 self.node.create_publisher(Odometry, f"{prefix}/odom", 10))
-            self.subs.append(self.node.create_subscription(Twist, f"{prefix}/cmd_vel", self._on_cmd, 10))
+        for name, prefix in prefixes.items():
+            self.pubs[name] = (self.node.create_publisher(LaserScan, f"{prefix}/scan", qos_profile_sensor_data),
+                               self.node.create_publisher(Odometry, f"{prefix}/odom", 10))
+            self.subs.append(self.node.create_subscription(Twist, f"{prefix}/cmd_vel",
+                                                           lambda _msg, name=name: self._on_cmd(name), 10))
 
-    def _on_cmd(self, _msg) -> None:
-        self.received.append(time.perf_counter())
-        self.count += 1
+    def _on_cmd(self, name: str) -> None:
+        self.received[name].append(time.perf_counter())
+        self.count[name] += 1
 
     def spin_until(self, deadline: float, stop=lambda: False) -> None:
         while not stop() and (left := deadline - time.perf_counter()) > 0:
             self.executor.spin_once(timeout_sec=left)
 
-    def connect(self, target: str, proc: subprocess.Popen, log: Path) -> None:
-        scan_pub, _ = self.pubs[target]
-        topic = "/cmd_vel" if target == "navigator" else "/bench/echo/cmd_vel"
+    def connect(self, name: str, proc: subprocess.Popen, log: Path) -> None:
+        scan_pub, _ = self.pubs[name]
+        topic = f"{self.prefixes[name]}/cmd_vel"
         self.spin_until(time.perf_counter() + CONNECT_TIMEOUT_S, lambda: proc.poll() is not None or (
             scan_pub.get_subscription_count() > 0 and self.node.count_publishers(topic) > 0))
         if proc.poll() is not None or not scan_pub.get_subscription_count():
-            raise SystemExit(f"navigator_latency: {target} did not connect within {CONNECT_TIMEOUT_S:g} s "
-                             f"(exit code {proc.poll()}); navigator log:\n{log.read_text()}")
+            raise SystemExit(f"navigator_latency: {name} did not connect within {CONNECT_TIMEOUT_S:g} s "
+                             f"(exit code {proc.poll()}); log:\n{log.read_text()}")
 
-    def run(self, target: str, pid: int, beams: int, rate: float, scans: int) -> Result:
+    def run(self, target: str, executor: str, pid: int, beams: int, rate: float, scans: int) -> Result:
         from tqdm import tqdm
 
-        scan_pub, odom_pub = self.pubs[target]
+        name = target_name(target, executor)
+        scan_pub, odom_pub = self.pubs[name]
+        received = self.received[name]
         scan, odom = bench_messages(beams)
         period = 1.0 / rate
         latencies: list[float] = []
         missed = 0
         t_next = time.perf_counter()
         cpu_start = count_start = None
-        for i in tqdm(range(WARMUP + scans), desc=f"{target} {beams} beams {rate:g} Hz", unit="scan",
+        for i in tqdm(range(WARMUP + scans), desc=f"{name} {beams} beams {rate:g} Hz", unit="scan",
                       leave=False, mininterval=1.0):
             if i == WARMUP:
-                cpu_start, count_start = cpu_seconds(pid), self.count
+                cpu_start, count_start = cpu_seconds(pid), self.count[name]
             self.spin_until(t_next)
-            self.received.clear()
+            received.clear()
             stamp = self.node.get_clock().now().to_msg()
             odom.header.stamp = scan.header.stamp = stamp
             odom_pub.publish(odom)
             t_pub = time.perf_counter()
             scan_pub.publish(scan)
             t_next += period
-            self.spin_until(t_next, lambda: bool(self.received))
+            self.spin_until(t_next, lambda: bool(received))
             if i >= WARMUP:
-                if self.received:
-                    latencies.append(self.received[0] - t_pub)
+                if received:
+                    latencies.append(received[0] - t_pub)
                 else:
                     missed += 1
         cpu = cpu_seconds(pid) - cpu_start
         self.spin_until(time.perf_counter() + DRAIN_S)
         ms = np.array(latencies) * 1e3 if latencies else np.array([math.nan])
-        return Result(target, beams, rate, scans, missed, max(0, scans - (self.count - count_start)),
+        return Result(target, executor, beams, rate, scans, missed, max(0, scans - (self.count[name] - count_start)),
                       float(np.percentile(ms, 50)), float(np.percentile(ms, 99)), float(ms.max()),
                       cpu / scans * 1e3)
 
@@ -229,11 +249,15 @@ def breakdown(model: Path, beams_list: list[int], calls: int) -> list[dict]:
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
+    from iltd3_nav.nodes.common import EXECUTORS
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--beams", type=int, nargs="+", default=[360, 1800], help="beam counts (default 360 1800)")
     parser.add_argument("--rates", type=float, nargs="+", default=[10.0, 40.0], help="scan rates, Hz (default 10 40)")
     parser.add_argument("--scans", type=int, default=1000, help="measured scans per configuration (default 1000)")
+    parser.add_argument("--executors", nargs="+", choices=EXECUTORS, default=list(EXECUTORS),
+                        help="navigator executors to compare, one navigator process each (default: events single)")
     parser.add_argument("--model", type=Path, help="exported model (default: an untrained export of the real "
                         "architecture, same cost as a trained one)")
     parser.add_argument("--json", type=Path, help="also write the results here")
@@ -241,6 +265,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.scans < 1 or min(args.beams) < 1 or min(args.rates) <= 0:
         parser.error("--scans, --beams and --rates must be positive")
+    args.executors = list(dict.fromkeys(args.executors))
     return args
 
 
@@ -260,31 +285,37 @@ def main(argv: list[str] | None = None) -> int:
             from iltd3_nav.export import export_random_policy
 
             model = export_random_policy(Path(tmp) / "random.pt")
-        nav_cmd = [*navigator_command(), "--ros-args", "-p", f"model_path:={model}",
-                   "-p", "goal_x:=100.0", "-p", "goal_y:=0.0"]
-        log = Path(tmp) / "navigator.log"
-        with log.open("w") as log_file:
-            procs = {
-                "navigator": subprocess.Popen(nav_cmd, env=env, stdout=log_file, stderr=subprocess.STDOUT),
-                "echo": subprocess.Popen([sys.executable, __file__, "--echo"], env=env, stdout=subprocess.DEVNULL),
-            }
-        bench = Bench()
+        commands = {target_name("navigator", executor): (navigator_command(model, executor), env,
+                                                         f"/bench/{executor}")
+                    for executor in args.executors}  # (command line, environment, topic prefix)
+        commands["echo"] = ([sys.executable, __file__, "--echo"], env, "/bench/echo")
+        logs = {name: Path(tmp) / f"{name.replace('/', '-')}.log" for name in commands}
+        procs = {}
+        for name, (command, proc_env, _) in commands.items():
+            with logs[name].open("w") as log_file:
+                procs[name] = subprocess.Popen(command, env=proc_env, stdout=log_file, stderr=subprocess.STDOUT)
+        bench = Bench({name: prefix for name, (_, _, prefix) in commands.items()})
         results: list[Result] = []
         try:
-            for target, proc in procs.items():
-                bench.connect(target, proc, log)
+            for name, proc in procs.items():
+                bench.connect(name, proc, logs[name])
             for beams in args.beams:
                 for rate in sorted(args.rates):
-                    results.append(bench.run("navigator", procs["navigator"].pid, beams, rate, args.scans))
-                results.append(bench.run("echo", procs["echo"].pid, beams, max(args.rates), args.scans))
+                    for executor in args.executors:  # interleaved: a load change hits both executors alike
+                        pid = procs[target_name("navigator", executor)].pid
+                        results.append(bench.run("navigator", executor, pid, beams, rate, args.scans))
+                results.append(bench.run("echo", "single", procs["echo"].pid, beams, max(args.rates), args.scans))
             print_table(results)  # before the shutdown, so a node that is slow to stop loses no figures
             for proc in procs.values():
                 proc.send_signal(2)
             for name, proc in procs.items():
                 try:
-                    proc.wait(timeout=10)
+                    if proc.wait(timeout=10) != 0:
+                        print(f"warning: {name} exited with status {proc.returncode} after SIGINT; log:\n"
+                              f"{logs[name].read_text()}")
                 except subprocess.TimeoutExpired:
-                    print(f"warning: {name} did not exit within 10 s of SIGINT; killed (log: {log})")
+                    print(f"warning: {name} did not exit within 10 s of SIGINT; killed; log:\n"
+                          f"{logs[name].read_text()}")
             rows = breakdown(model, args.beams, args.scans)  # after the DDS runs: nothing else listens now
         finally:
             bench.close()
@@ -301,18 +332,19 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def print_table(results: list[Result]) -> None:
-    header = f"{'target':<10}{'beams':>6}{'Hz':>5}{'scans':>7}{'missed':>7}{'dropped':>8}" \
+    header = f"{'target':<10}{'executor':>9}{'beams':>6}{'Hz':>5}{'scans':>7}{'missed':>7}{'dropped':>8}" \
              f"{'p50 ms':>8}{'p99 ms':>8}{'max ms':>8}{'cpu ms/scan':>12}"
     print(header)
     for r in results:
-        print(f"{r.target:<10}{r.beams:>6}{r.rate_hz:>5g}{r.scans:>7}{r.missed:>7}{r.dropped:>8}"
+        print(f"{r.target:<10}{r.executor:>9}{r.beams:>6}{r.rate_hz:>5g}{r.scans:>7}{r.missed:>7}{r.dropped:>8}"
               f"{r.p50_ms:>8.3f}{r.p99_ms:>8.3f}{r.max_ms:>8.3f}{r.cpu_ms_per_scan:>12.3f}")
     echo = {r.beams: r for r in results if r.target == "echo"}
     for r in results:
         if r.target == "navigator" and r.beams in echo and r.rate_hz == echo[r.beams].rate_hz:
             base = echo[r.beams]
-            print(f"navigator/echo at {r.beams} beams {r.rate_hz:g} Hz: p50 x{r.p50_ms / base.p50_ms:.2f}, "
-                  f"p99 x{r.p99_ms / base.p99_ms:.2f}, cpu x{r.cpu_ms_per_scan / max(base.cpu_ms_per_scan, 1e-9):.2f}")
+            print(f"navigator ({r.executor})/echo at {r.beams} beams {r.rate_hz:g} Hz: "
+                  f"p50 x{r.p50_ms / base.p50_ms:.2f}, p99 x{r.p99_ms / base.p99_ms:.2f}, "
+                  f"cpu x{r.cpu_ms_per_scan / max(base.cpu_ms_per_scan, 1e-9):.2f}")
 
 
 if __name__ == "__main__":

@@ -1,14 +1,17 @@
-"""``iltd3_nav.nodes.common.run_node``: a stop signal never cuts a callback short."""
+"""``iltd3_nav.nodes.common.run_node``: a stop signal never cuts a callback short; either executor
+(``--executor``) spins timers, subscriptions and parameter services and stops cleanly."""
 
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
-from conftest import REPO
+from conftest import REPO, wait_for
 
 CHILD = textwrap.dedent("""
     import os, signal, sys, time
@@ -37,3 +40,105 @@ def test_a_stop_signal_lets_the_running_callback_finish(ros_env, stop):
     proc = subprocess.run([sys.executable, "-c", CHILD, stop], env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "finished callbacks: 1" in proc.stdout and "Traceback" not in proc.stderr
+
+
+PROBE_CHILD = textwrap.dedent("""
+    import sys
+    from rclpy.duration import Duration
+    from rclpy.node import Node
+    from std_msgs.msg import String
+    from iltd3_nav.nodes.common import run_node
+
+    class Probe(Node):
+        def __init__(self):
+            super().__init__("executor_probe")
+            self.declare_parameter("greeting", "hello")
+            self.ticks = 0
+            self.pub = self.create_publisher(String, "/probe/out", 10)
+            self.create_subscription(String, "/probe/in", self.on_in, 10)
+            self.create_timer(0.05, self.on_tick)
+
+        def on_tick(self):
+            self.ticks += 1
+
+        def on_in(self, msg):
+            greeting = self.get_parameter("greeting").value
+            self.pub.publish(String(data=f"{greeting} {msg.data} {self.ticks}"))
+
+        def stop(self):  # what the navigator does on SIGINT: one last message, delivered before shutdown
+            self.pub.publish(String(data="bye"))
+            self.pub.wait_for_all_acked(Duration(seconds=2.0))
+            print(f"spun by {type(self.executor).__name__} ticks {self.ticks}", flush=True)
+
+    sys.exit(run_node(sys.argv, "executor_probe", Probe, stop=Probe.stop))
+""")
+
+
+def probe_child(ros_env, executor: str) -> tuple[list[str], dict[str, str]]:
+    """The probe's command line (with ``--executor`` unless ``executor`` is empty) and environment."""
+    return ([sys.executable, "-c", PROBE_CHILD, *(["--executor", executor] if executor else [])],
+            {**ros_env, "PYTHONPATH": os.pathsep.join([str(REPO), ros_env.get("PYTHONPATH", "")])})
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize(("executor", "spun_by"), [
+    ("events", "EventsExecutor"), ("single", "SingleThreadedExecutor"), ("", "EventsExecutor")])  # "": the default
+def test_the_chosen_executor_spins_timers_subscriptions_and_parameter_services(ros_env, ros_node, executor, spun_by):
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    from std_msgs.msg import String
+
+    from iltd3_nav.nodes.common import DEFAULT_EXECUTOR, EXECUTORS
+
+    assert EXECUTORS[executor or DEFAULT_EXECUTOR].__name__ == spun_by
+    node = ros_node("executor_probe_test")
+    replies: list[str] = []
+    node.create_subscription(String, "/probe/out", lambda msg: replies.append(msg.data), 10)
+    pub = node.create_publisher(String, "/probe/in", 10)
+
+    def spin() -> None:
+        rclpy.spin_once(node, timeout_sec=0.05)
+
+    command, env = probe_child(ros_env, executor)
+    proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for(lambda: pub.get_subscription_count() and node.count_publishers("/probe/out"), 20, spin)
+
+        def answered(prefix: str, min_ticks: int = 0) -> bool:  # asks again on every poll
+            pub.publish(String(data=prefix.split()[1]))
+            return any(r.startswith(prefix) and int(r.rsplit(" ", 1)[1]) >= min_ticks for r in replies)
+
+        # The subscription answers, and the timer (20 Hz) has been ticking meanwhile.
+        assert wait_for(lambda: answered("hello ping ", min_ticks=5), 10, spin), replies
+        # Parameter services are served by the same executor, and the callbacks see the new value.
+        client = AsyncParameterClient(node, "executor_probe")
+        assert client.wait_for_services(timeout_sec=10)
+        future = client.set_parameters([Parameter("greeting", value="hi")])
+        assert wait_for(future.done, 10, spin) and future.result().results[0].successful
+        future = client.get_parameters(["greeting"])
+        assert wait_for(future.done, 10, spin) and future.result().values[0].string_value == "hi"
+        assert wait_for(lambda: answered("hi again "), 10, spin), replies
+        # SIGINT: the spin ends, stop() still publishes its last message, the process exits promptly.
+        proc.send_signal(signal.SIGINT)
+        start = time.monotonic()
+        assert wait_for(lambda: proc.poll() is not None, 5, spin), "no exit within 5 s of SIGINT"
+        exited_after = time.monotonic() - start
+        assert wait_for(lambda: "bye" in replies, 2, spin)
+        out, err = proc.communicate(timeout=5)
+        assert proc.returncode == 0 and "Traceback" not in err, err[-2000:]
+        assert f"spun by {spun_by} " in out, out
+        assert exited_after < 3.0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+@pytest.mark.ros
+def test_an_unknown_executor_refuses_to_start_with_one_line(ros_env):
+    command, env = probe_child(ros_env, "multi")
+    proc = subprocess.run(command, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    assert "--executor 'multi', expected one of ('events', 'single')" in proc.stderr
+    assert "Traceback" not in proc.stderr

@@ -2,6 +2,16 @@
 
 Each node declares its parameters once as a ``PARAMETERS`` table of ``Param``; the same table declares them,
 prints ``--help`` and is checked against ``config/*.yaml`` in the tests.
+
+The executor that spins a node is not a node parameter (it is chosen before the node exists, and is the same
+for every node) but the command-line flag ``--executor`` (before ``--ros-args``), listed in every node's
+``--help``:
+  events  ``rclpy.experimental.EventsExecutor`` (the default): waits and dispatches in C++; about half the
+          navigator's CPU per scan of ``single``, and a lower scan -> cmd_vel latency
+          (bench/navigator_latency.py compares both)
+  single  ``rclpy.executors.SingleThreadedExecutor``, rclpy's stock Python executor
+e.g. ``ros2 run iltd3_nav navigator --executor single``, or ``arguments=["--executor", "single"]`` in a launch
+file. Any other value refuses to start with one line, like a bad parameter.
 """
 
 from __future__ import annotations
@@ -13,13 +23,18 @@ from dataclasses import dataclass
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 SPIN_TIMEOUT = 0.1
 """s of wall time the executor waits at most, so SIGINT/SIGTERM are seen even with a paused /clock."""
+
+EXECUTOR_FLAG = "--executor"
+EXECUTORS: dict[str, Callable[[], Executor]] = {"events": EventsExecutor, "single": SingleThreadedExecutor}
+DEFAULT_EXECUTOR = "events"
 
 
 @dataclass(frozen=True)
@@ -77,21 +92,48 @@ def read_parameters(
 
 
 def usage(executable: str, summary: str, params: Sequence[Param] = ()) -> str:
-    lines = [f"usage: ros2 run iltd3_nav {executable} [--ros-args -p NAME:=VALUE ... | --params-file FILE]",
-             "", summary]
+    lines = [f"usage: ros2 run iltd3_nav {executable} [{EXECUTOR_FLAG} {{{','.join(EXECUTORS)}}}] "
+             "[--ros-args -p NAME:=VALUE ... | --params-file FILE]", "", summary]
     if params:
         width = max(len(p.name) for p in params)
         lines += ["", "parameters:"]
         lines += [f"  {p.name:<{width}}  {p.help} (default {p.default!r})" for p in params]
+    lines += ["", "options:",
+              f"  {EXECUTOR_FLAG} NAME  executor spinning the node: events (rclpy.experimental.EventsExecutor) | "
+              f"single (SingleThreadedExecutor) (default {DEFAULT_EXECUTOR!r})"]
     return "\n".join(lines)
+
+
+def split_cli(argv: list[str]) -> tuple[str, list[str]]:
+    """(the ``--executor`` value or ``DEFAULT_EXECUTOR``, the other non-ROS arguments) of a node's command line."""
+    extra = remove_ros_args(argv)[1:]
+    choice = DEFAULT_EXECUTOR
+    for i, arg in enumerate(extra):
+        if arg == EXECUTOR_FLAG:
+            return (extra[i + 1] if i + 1 < len(extra) else ""), extra[:i] + extra[i + 2:]
+        if arg.startswith(EXECUTOR_FLAG + "="):
+            return arg.split("=", 1)[1], extra[:i] + extra[i + 1:]
+    return choice, extra
+
+
+def executor_choice(argv: list[str]) -> str:
+    """The executor ``run_node`` spins with; raises ``StartupError`` (one line) for a name not in ``EXECUTORS``."""
+    choice, _ = split_cli(argv)
+    if choice not in EXECUTORS:
+        raise StartupError(f"cannot start: {EXECUTOR_FLAG} {choice!r}, expected one of {tuple(EXECUTORS)}")
+    return choice
 
 
 def check_cli(argv: list[str], executable: str, summary: str, params: Sequence[Param] = ()) -> int | None:
     """Handle ``--help`` and stray arguments before ROS starts: an exit status, or None to go on."""
-    extra = remove_ros_args(argv)[1:]
+    choice, extra = split_cli(argv)
     if any(a in ("-h", "--help") for a in extra):
         print(usage(executable, summary, params))
         return 0
+    if choice not in EXECUTORS:
+        print(f"{executable}: {EXECUTOR_FLAG} {choice!r}, expected one of {tuple(EXECUTORS)}\n\n"
+              f"{usage(executable, summary, params)}", file=sys.stderr)
+        return 2
     if extra:
         print(f"{executable}: unexpected arguments {extra} (parameters go after --ros-args)\n\n"
               f"{usage(executable, summary, params)}", file=sys.stderr)
@@ -114,8 +156,9 @@ def run_node(
     still publish (the navigator's last zero command) before shutdown. They only set a flag that the spin loop
     reads between callbacks (it wakes every ``SPIN_TIMEOUT``): an exception raised by the signal inside a
     callback would leave whatever it was doing half done (a bag chunk half written, rclpy's executor mid-task).
-    A ``StartupError`` from ``make_node`` is logged as one fatal line, status 1; otherwise the exit status is
-    ``status(node)``.
+    The executor is ``argv``'s ``--executor`` (module docstring); both kinds run every callback in this thread.
+    A ``StartupError`` from ``make_node`` (or a bad ``--executor``) is logged as one fatal line, status 1;
+    otherwise the exit status is ``status(node)``.
     """
     stopping: list[int] = []
     # Installed whatever the signals inherited, as rclpy's own handlers are: a job started in the background
@@ -124,12 +167,13 @@ def run_node(
         signal.signal(signum, lambda number, frame: stopping.append(number))
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     try:
+        choice = executor_choice(argv)
         node = make_node()
     except StartupError as error:
         rclpy.logging.get_logger(name).fatal(str(error))
         rclpy.try_shutdown()
         return 1
-    executor = SingleThreadedExecutor()
+    executor = EXECUTORS[choice]()
     executor.add_node(node)
     try:
         while rclpy.ok() and keep_going(node) and not stopping:
