@@ -35,14 +35,16 @@ LABELS = {"il": "IL", "ddpg": "DDPG", "td3": "TD3", "td3-lstm": "TD3-LSTM", "il-
 METRICS = ("success_rate", "avg_time_s", "avg_reward", "collisions", "timeouts")
 
 
-def train_run(algorithm: str, seed: int, run_dir: Path, run: RunConfig, progress: bool) -> Path:
-    """Train (or finish, or reuse) one run and export it next to its checkpoint as model.pt."""
+def train_run(algorithm: str, seed: int, run_dir: Path, run: RunConfig, agent: AgentConfig, progress: bool) -> Path:
+    """Train (or finish, or reuse) one run with ``agent``'s hyper-parameters for ``algorithm``; export it next to
+    its checkpoint as model.pt."""
     if (run_dir / CHECKPOINT_NAME).is_file():
         trainer = Trainer.resume(run_dir, episodes=run.episodes, progress=progress, tensorboard=False)
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
         config = RunConfig.from_dict({**run.to_dict(), "algorithm": algorithm, "seed": seed})
-        trainer = Trainer(config, AgentConfig(algorithm=algorithm), run_dir, progress=progress, tensorboard=False)
+        agent = AgentConfig.from_dict({**agent.to_dict(), "algorithm": algorithm})
+        trainer = Trainer(config, agent, run_dir, progress=progress, tensorboard=False)
     finished = trainer.counters["il_done"] if algorithm == "il" else trainer.counters["episodes"] >= run.episodes
     if not finished:
         trainer.train()
@@ -142,6 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--demo-steps", type=int, default=RunConfig.demo_steps, help="IL demonstration steps")
     parser.add_argument("--dagger-rounds", type=int, default=RunConfig.dagger_rounds, help="IL DAgger rounds")
     parser.add_argument("--num-envs", type=int, default=RunConfig.num_envs)
+    parser.add_argument("--bc-mode-width", type=float, default=AgentConfig.bc_mode_width,
+                        help="IL and IL-TD3's cloning loss: 0 the paper's MSE, > 0 mode-seeking "
+                             "(see `iltd3 train --help`)")
     parser.add_argument("--max-minutes", type=float, default=0.0,
                         help="wall-clock cap per training run (0: none); a capped run is resumed next time")
     parser.add_argument("--eval-episodes", type=int, default=50, help="test runs per evaluation")
@@ -164,6 +169,7 @@ def main(argv: list[str]) -> int:
     started, revision = time.monotonic(), git_revision()  # the code that runs, not what HEAD is at the end
     run = RunConfig(episodes=args.episodes, num_envs=args.num_envs, demo_steps=args.demo_steps,
                     dagger_rounds=args.dagger_rounds, max_minutes=args.max_minutes)
+    agent = AgentConfig(bc_mode_width=args.bc_mode_width)
     args.out.mkdir(parents=True, exist_ok=True)
     world = load_world("test")
     rows = []
@@ -172,7 +178,7 @@ def main(argv: list[str]) -> int:
             per_seed = []
             for seed in args.seeds:
                 t0 = time.monotonic()
-                model = train_run(algorithm, seed, args.runs / f"{algorithm}-s{seed}", run, args.progress)
+                model = train_run(algorithm, seed, args.runs / f"{algorithm}-s{seed}", run, agent, args.progress)
                 train_s = time.monotonic() - t0
                 summary, trajectories = evaluate_controller(PolicyController(model), args)
                 per_seed.append({"seed": seed, "train_eval_wall_s": round(time.monotonic() - t0, 1),
@@ -191,6 +197,7 @@ def main(argv: list[str]) -> int:
     reward_curves(args.runs, [a for a in args.algos if a != "il"], args.seeds, args.out / "reward_curves.png")
     settings = {"command": "iltd3 reproduce " + shlex.join(argv), "seeds": args.seeds, "episodes": args.episodes,
                 "demo_steps": args.demo_steps, "dagger_rounds": args.dagger_rounds, "num_envs": args.num_envs,
+                "bc_mode_width": args.bc_mode_width,
                 "max_minutes_per_run": args.max_minutes, "eval_episodes": args.eval_episodes, "beams": args.beams,
                 "wall_clock_s": round(time.monotonic() - started, 1), "git_revision": revision,
                 "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, 1 torch thread",

@@ -123,12 +123,14 @@ def test_user_mistakes_get_messages_not_tracebacks(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_path):
+    from iltd3_nav.agents.checkpoint import load_checkpoint
     from iltd3_nav.reproduce import main as reproduce_main
 
     out = tmp_path / "results"
     argv = ["--algos", "il", "td3", "--seeds", "0", "1", "--episodes", "2", "--demo-steps", "15",
             "--dagger-rounds", "0", "--num-envs", "2", "--eval-episodes", "2", "--beams", "72",
-            "--baselines", "dwa", "--runs", str(tmp_path / "runs"), "--out", str(out), "--no-progress"]
+            "--baselines", "dwa", "--runs", str(tmp_path / "runs"), "--out", str(out), "--no-progress",
+            "--bc-mode-width", "0.3"]
     assert reproduce_main(argv) == 0
     table = json.loads((out / "table2.json").read_text())
     assert [r["method"] for r in table["rows"]] == ["il", "td3", "dwa"]
@@ -136,6 +138,9 @@ def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_
     assert [s["seed"] for s in td3["per_seed"]] == [0, 1] and td3["summary"]["success_rate"]["n"] == 2
     assert all(s["episodes"] == 2 for s in td3["per_seed"])
     assert table["settings"]["seeds"] == [0, 1] and table["settings"]["wall_clock_s"] > 0
+    assert table["settings"]["bc_mode_width"] == 0.3
+    agent = load_checkpoint(tmp_path / "runs" / "il-s0" / "checkpoint.pt")["agent_config"]
+    assert agent["bc_mode_width"] == 0.3 and agent["algorithm"] == "il"
     md = (out / "table2.md").read_text()
     assert "| TD3 | 2 |" in md and "DWA" in md and "iltd3 reproduce --algos il td3" in md
     for name in ("reward_curves.png", "trajectories_il.png", "trajectories_td3.png", "trajectories_dwa.png"):
