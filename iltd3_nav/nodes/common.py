@@ -6,8 +6,8 @@ prints ``--help`` and is checked against ``config/*.yaml`` in the tests.
 The executor that spins a node is not a node parameter (it is chosen before the node exists, and is the same
 for every node) but the command-line flag ``--executor`` (before ``--ros-args``), listed in every node's
 ``--help``:
-  events  ``rclpy.experimental.EventsExecutor`` (the default): waits and dispatches in C++; about half the
-          navigator's CPU per scan of ``single``, and a lower scan -> cmd_vel latency
+  events  ``rclpy.experimental.EventsExecutor`` (the default): waits and dispatches in C++; a quarter less of
+          the navigator's CPU per scan than ``single``, and a lower scan -> cmd_vel p99
           (bench/navigator_latency.py compares both)
   single  ``rclpy.executors.SingleThreadedExecutor``, rclpy's stock Python executor
 e.g. ``ros2 run iltd3_nav navigator --executor single``, or ``arguments=["--executor", "single"]`` in a launch
