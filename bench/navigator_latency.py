@@ -285,16 +285,15 @@ def main(argv: list[str] | None = None) -> int:
             from iltd3_nav.export import export_random_policy
 
             model = export_random_policy(Path(tmp) / "random.pt")
-        commands = {target_name("navigator", executor): (navigator_command(model, executor), env,
-                                                         f"/bench/{executor}")
-                    for executor in args.executors}  # (command line, environment, topic prefix)
-        commands["echo"] = ([sys.executable, __file__, "--echo"], env, "/bench/echo")
+        commands = {target_name("navigator", executor): (navigator_command(model, executor), f"/bench/{executor}")
+                    for executor in args.executors}  # (command line, topic prefix)
+        commands["echo"] = ([sys.executable, __file__, "--echo"], "/bench/echo")
         logs = {name: Path(tmp) / f"{name.replace('/', '-')}.log" for name in commands}
         procs = {}
-        for name, (command, proc_env, _) in commands.items():
+        for name, (command, _) in commands.items():
             with logs[name].open("w") as log_file:
-                procs[name] = subprocess.Popen(command, env=proc_env, stdout=log_file, stderr=subprocess.STDOUT)
-        bench = Bench({name: prefix for name, (_, _, prefix) in commands.items()})
+                procs[name] = subprocess.Popen(command, env=env, stdout=log_file, stderr=subprocess.STDOUT)
+        bench = Bench({name: prefix for name, (_, prefix) in commands.items()})
         results: list[Result] = []
         try:
             for name, proc in procs.items():

@@ -107,13 +107,12 @@ def usage(executable: str, summary: str, params: Sequence[Param] = ()) -> str:
 def split_cli(argv: list[str]) -> tuple[str, list[str]]:
     """(the ``--executor`` value or ``DEFAULT_EXECUTOR``, the other non-ROS arguments) of a node's command line."""
     extra = remove_ros_args(argv)[1:]
-    choice = DEFAULT_EXECUTOR
     for i, arg in enumerate(extra):
         if arg == EXECUTOR_FLAG:
             return (extra[i + 1] if i + 1 < len(extra) else ""), extra[:i] + extra[i + 2:]
         if arg.startswith(EXECUTOR_FLAG + "="):
             return arg.split("=", 1)[1], extra[:i] + extra[i + 1:]
-    return choice, extra
+    return DEFAULT_EXECUTOR, extra
 
 
 def executor_choice(argv: list[str]) -> str:
@@ -126,13 +125,14 @@ def executor_choice(argv: list[str]) -> str:
 
 def check_cli(argv: list[str], executable: str, summary: str, params: Sequence[Param] = ()) -> int | None:
     """Handle ``--help`` and stray arguments before ROS starts: an exit status, or None to go on."""
-    choice, extra = split_cli(argv)
+    _, extra = split_cli(argv)
     if any(a in ("-h", "--help") for a in extra):
         print(usage(executable, summary, params))
         return 0
-    if choice not in EXECUTORS:
-        print(f"{executable}: {EXECUTOR_FLAG} {choice!r}, expected one of {tuple(EXECUTORS)}\n\n"
-              f"{usage(executable, summary, params)}", file=sys.stderr)
+    try:
+        executor_choice(argv)
+    except StartupError as error:
+        print(f"{executable}: {error}\n\n{usage(executable, summary, params)}", file=sys.stderr)
         return 2
     if extra:
         print(f"{executable}: unexpected arguments {extra} (parameters go after --ros-args)\n\n"
