@@ -24,8 +24,8 @@ from tqdm import tqdm
 
 from iltd3_nav.agents.bc import Demonstrations, actor_driver, collect_demonstrations, train_bc
 from iltd3_nav.agents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
-from iltd3_nav.agents.config import ALGORITHMS, AgentConfig, network_configs
-from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer
+from iltd3_nav.agents.config import ALGORITHMS, AgentConfig, agent_network_configs
+from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer, episode_windows
 from iltd3_nav.agents.td3 import ActorCritic
 from iltd3_nav.export import CONTROL_PERIOD
 from iltd3_nav.models import Actor
@@ -141,8 +141,10 @@ def env_metadata(run: RunConfig) -> dict:
             "control_period": CONTROL_PERIOD, "train_worlds": list(run.worlds), "randomized": run.randomize}
 
 
-def bag_demonstrations(bags: tuple[str, ...], progress: bool) -> tuple[np.ndarray, np.ndarray, dict]:
-    """(state, action) pairs from recorded drives, sampled at the control period the runtime uses."""
+def bag_demonstrations(bags: tuple[str, ...], history: int,
+                       progress: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """Windows of ``history`` states (N, H, D), their mask (N, H) and the actions (N, 2) of recorded drives,
+    sampled at the control period the runtime uses."""
     from iltd3_nav.dataset import ExtractOptions, load_dataset
 
     options = None if len(bags) == 1 and bags[0].endswith(".npz") else ExtractOptions(period=CONTROL_PERIOD)
@@ -152,9 +154,12 @@ def bag_demonstrations(bags: tuple[str, ...], progress: bool) -> tuple[np.ndarra
         if dataset.metadata.get(key, expected[key]) != expected[key]:
             raise ValueError(f"{', '.join(bags)}: dataset {key} {dataset.metadata[key]} differ from the "
                              f"simulator's {expected[key]} used for training; extract with the defaults")
+    rows = np.arange(len(dataset.obs))
+    episode_step = rows - np.maximum.accumulate(np.where(dataset.episode_starts, rows, 0))
+    seq, valid = episode_windows(dataset.obs, episode_step, history)
     episodes = len(np.unique(dataset.episode_ids))
-    return dataset.obs, dataset.actions, {"round": 0, "driver": "bags", "bags": list(bags),
-                                          "pairs": len(dataset.obs), "episodes": episodes}
+    return seq, valid, dataset.actions, {"round": 0, "driver": "bags", "bags": list(bags),
+                                         "pairs": len(dataset.obs), "episodes": episodes}
 
 
 def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> tuple[Actor, list[Demonstrations]]:
@@ -165,9 +170,14 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
     rounds, losses = [], []
     recorded: list[Demonstrations] = []
     actor: Actor | None = None
+    network = agent_network_configs(agent)["il_actor"]
+
+    def fit(seq: np.ndarray, valid: np.ndarray, actions: np.ndarray) -> tuple[Actor, list[float]]:
+        return train_bc(seq, actions, agent, seed=run.seed, progress=progress, network=network, valid=valid)
+
     if run.bags:
-        s, a, summary = bag_demonstrations(run.bags, progress)
-        actor, bag_losses = train_bc(s, a, agent, seed=run.seed, progress=progress)
+        seq, valid, a, summary = bag_demonstrations(run.bags, network.history, progress)
+        actor, bag_losses = fit(seq, valid, a)
         rounds, losses = [summary], [(0, epoch, loss) for epoch, loss in enumerate(bag_losses)]
     for round_ in range(0 if run.bags else 1 + run.dagger_rounds):
         outcomes: list[str] = []
@@ -179,11 +189,12 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
                 execute_noise=run.execute_noise if actor is None else 0.0, seed=seed, progress=progress)
             recorded.append(demos)
             outcomes += demos.outcomes
-        states, actions = (np.concatenate(part) for part in zip(*(d.pairs() for d in recorded), strict=True))
-        actor, round_losses = train_bc(states, actions, agent, seed=run.seed, progress=progress)
+        seq, valid = (np.concatenate(part) for part in zip(*(d.windows(network.history) for d in recorded),
+                                                           strict=True))
+        actor, round_losses = fit(seq, valid, np.concatenate([d.pairs()[1] for d in recorded]))
         losses += [(round_, epoch, loss) for epoch, loss in enumerate(round_losses)]
         rounds.append({"round": round_, "driver": "teacher" if round_ == 0 else "clone",
-                       "pairs": len(states),
+                       "pairs": len(seq),
                        "outcomes": {o: outcomes.count(o) for o in sorted(set(outcomes))}})
     with (out / "bc.csv").open("w", newline="") as f:
         writer = csv.writer(f)
@@ -201,8 +212,7 @@ class Trainer:
                  tensorboard: bool = True) -> None:
         self.run, self.agent, self.out = run, agent, out
         self.progress, self.tensorboard = progress, tensorboard
-        self.nets = network_configs(agent.algorithm, history=agent.history, hidden=agent.hidden,
-                                    lstm_hidden=agent.lstm_hidden)
+        self.nets = agent_network_configs(agent)
         self.il_actor: Actor | None = None
         self.learner: ActorCritic | None = None
         self.buffer: ReplayBuffer | None = None
@@ -422,6 +432,9 @@ def build_parser() -> argparse.ArgumentParser:
         hyper.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value, help=help_)
     hyper.add_argument("--hidden", type=int, nargs="+", default=list(defaults.hidden),
                        help="hidden layer widths of every MLP")
+    hyper.add_argument("--il-lstm", action="store_true",
+                       help="il / il-td3: the IL actor reads the last H states through an LSTM (default: the "
+                            "paper's feed-forward clone of one state)")
     hyper.add_argument("--no-warm-start", dest="warm_start", action="store_false",
                        help="il-td3: start the TD3-LSTM actor untrained and the replay buffer empty (the paper's "
                             "plain IL-TD3) instead of from the demonstrations")

@@ -7,7 +7,7 @@ from torch import nn
 
 from iltd3_nav.agents.bc import Demonstrations, actor_driver, train_bc
 from iltd3_nav.agents.config import AgentConfig
-from iltd3_nav.agents.replay import Batch, HistoryWindow, ReplayBuffer
+from iltd3_nav.agents.replay import Batch, HistoryWindow, ReplayBuffer, episode_windows
 from iltd3_nav.agents.td3 import ActorCritic
 from iltd3_nav.models import Actor, NetworkConfig
 
@@ -210,6 +210,15 @@ def test_demonstration_windows_are_what_the_actor_sees_while_acting():
         np.testing.assert_array_equal(valid[rows], window.valid)
         np.testing.assert_array_equal(seq[rows][valid[rows]], window.seq[window.valid])
     assert valid[:, -1].all() and not valid[:2, :2].any()
+
+
+def test_offline_windows_of_recorded_rows_stop_at_episode_starts():
+    """Bag datasets are rows in time order, episode after episode: windows never reach into the last one."""
+    obs = np.arange(7, dtype=np.float32)[:, None].repeat(38, axis=1)
+    seq, valid = episode_windows(obs, np.array([0, 1, 2, 3, 0, 1, 0]), history=3)
+    assert valid.tolist() == [[False, False, True], [False, True, True], [True, True, True], [True, True, True],
+                              [False, False, True], [False, True, True], [False, False, True]]
+    assert seq[3, :, 0].tolist() == [1, 2, 3] and seq[5, valid[5], 0].tolist() == [4, 5]
 
 
 def test_demonstrations_refuse_a_buffer_they_do_not_fit():

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from iltd3_nav.agents.checkpoint import load_checkpoint
 from iltd3_nav.export import main as export_main
 from iltd3_nav.runtime import NavigationPolicy
 from iltd3_nav.training import build_parser
@@ -67,9 +68,9 @@ BAG_TOY = ["--bc-epochs", "3", "--hidden", "16", "16", "--no-progress", "--no-te
 SHIPPED_BAG = Path(__file__).resolve().parents[1] / "bags" / "train-1-expert"
 
 
-def il_from_bags(tmp_path: Path, bag: Path) -> tuple[dict, NavigationPolicy]:
+def il_from_bags(tmp_path: Path, bag: Path, *extra: str) -> tuple[dict, NavigationPolicy]:
     run = tmp_path / "run"
-    assert train_main(["--algo", "il", "--bags", str(bag), "--out", str(run), *BAG_TOY]) == 0
+    assert train_main(["--algo", "il", "--bags", str(bag), "--out", str(run), *BAG_TOY, *extra]) == 0
     assert export_main([str(run), "-o", str(tmp_path / "il.pt")]) == 0
     return json.loads((run / "demonstrations.json").read_text()), NavigationPolicy.load(tmp_path / "il.pt")
 
@@ -81,6 +82,19 @@ def test_il_trains_from_the_shipped_demonstration_bag(tmp_path):
     assert policy.metadata["algorithm"] == "il"
     v, w = policy.act(np.full(360, 3.0), -np.pi, 2 * np.pi / 360, 0.12, 10.0, pose=(0, 0, 0), goal=(2, 0), stamp=0)
     assert np.isfinite([v, w]).all()
+
+
+def test_an_lstm_il_actor_clones_windows_of_bags_and_of_dagger_rounds(tmp_path):
+    _, policy = il_from_bags(tmp_path / "bags", SHIPPED_BAG, "--il-lstm", "--history", "3", "--lstm-hidden", "8")
+    assert (policy.metadata["history"], policy.metadata["network"]["lstm_hidden"]) == (3, 8)
+    run = tmp_path / "sim"
+    assert train_main(["--algo", "il-td3", "--il-lstm", "--episodes", "2", "--out", str(run), *TOY]) == 0
+    assert [r["driver"] for r in json.loads((run / "demonstrations.json").read_text())["rounds"]] == [
+        "teacher", "clone"]
+    assert export_main([str(run), "-o", str(tmp_path / "m.pt")]) == 0
+    il_actor = load_checkpoint(run / "checkpoint.pt")["networks"]["il_actor"]["config"]
+    assert (il_actor["history"], il_actor["lstm_hidden"]) == (3, 8), "the IL actor reads the TD3 actor's window"
+    assert NavigationPolicy.load(tmp_path / "m.pt").metadata["proposers"] == ["il_actor", "actor"]
 
 
 def test_il_td3_clones_bags_then_trains_td3_in_the_simulator(tmp_path):

@@ -1,5 +1,5 @@
-"""Imitation learning: behaviour cloning of expert (state, action) pairs by MSE (the feed-forward IL actor; IL-TD3's
-warm start clones its recurrent TD3-LSTM actor on the same pairs' windows).
+"""Imitation learning: behaviour cloning of expert (state, action) pairs by MSE (the IL actor, feed-forward unless
+``AgentConfig.il_lstm``; IL-TD3's warm start clones its recurrent TD3-LSTM actor on the same pairs' windows).
 
 This is the paper's L(theta) = mean ||pi_theta(s) - a_expert||^2 minimised by gradient descent (Adam here).
 Demonstrations come from the simulator's privileged expert (``teaching_expert()``) driving the vectorised env.
@@ -21,8 +21,8 @@ import torch
 from torch.nn import functional
 from tqdm import tqdm
 
-from iltd3_nav.agents.config import AgentConfig, network_configs
-from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer
+from iltd3_nav.agents.config import AgentConfig, agent_network_configs
+from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer, episode_windows
 from iltd3_nav.models import Actor, NetworkConfig
 
 
@@ -50,10 +50,10 @@ class Demonstrations:
         the windows the replay buffer rebuilds (the runtime and ``HistoryWindow`` mask the same way), so an LSTM
         actor cloned on them sees at run time what it saw here."""
         steps, envs, dim = self.obs.shape
-        buffer = ReplayBuffer(envs, steps * envs, dim, self.action.shape[-1], history)
-        self.fill(buffer)
-        seq, valid, _ = buffer.windows(np.tile(np.arange(envs), steps), np.repeat(np.arange(steps), envs))
-        return seq, valid
+        seq, valid = episode_windows(self.obs.transpose(1, 0, 2).reshape(-1, dim),  # env by env, in time order
+                                     self.episode_step.T.reshape(-1), history)
+        pair_rows = (np.arange(envs)[None, :] * steps + np.arange(steps)[:, None]).reshape(-1)
+        return seq[pair_rows], valid[pair_rows]
 
     def fill(self, buffer: ReplayBuffer) -> None:
         """Append the executed transitions, in order, to a replay buffer with one ring per env of this run."""
@@ -134,12 +134,13 @@ def train_bc(states: np.ndarray, actions: np.ndarray, config: AgentConfig | None
     geometrically from 1 (close to MSE for actions in [-1, 1]) over the epochs, so the fit first finds the mean
     and then settles on the nearest mode instead of stalling where every label is beyond the width.
 
-    ``states`` (N, D) for the feed-forward IL actor (the default ``network``), or windows (N, H, D) with their
-    mask ``valid`` (N, H) for a recurrent ``network`` (IL-TD3's warm start of its TD3-LSTM actor).
+    ``network`` defaults to ``config``'s IL actor. ``states`` (N, D) for a feed-forward one, or windows (N, H, D)
+    with their mask ``valid`` (N, H) for a recurrent one (``AgentConfig.il_lstm``; IL-TD3's warm start of its
+    TD3-LSTM actor).
     """
     config = config or AgentConfig(algorithm="il")
     torch.manual_seed(seed)
-    actor = Actor(network or network_configs("il", hidden=config.hidden)["il_actor"])
+    actor = Actor(network or agent_network_configs(config)["il_actor"])
     optimizer = torch.optim.Adam(actor.parameters(), lr=config.bc_lr)
     x = torch.as_tensor(states, dtype=torch.float32)
     x = x[:, None] if x.ndim == 2 else x

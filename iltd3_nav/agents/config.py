@@ -48,6 +48,10 @@ class AgentConfig:
     bc_lr: float = 1e-3
     bc_epochs: int = 30
     bc_batch_size: int = 256
+    il_lstm: bool = False
+    """il, il-td3: the IL actor also reads the last ``history`` states through an LSTM (False: the paper's
+    feed-forward clone of one state). One state cannot tell a disc coming at the robot from one moving away;
+    a window of them can, and the runtime already keeps it for the TD3-LSTM actor."""
     bc_mode_width: float = 0.0
     """0: clone by MSE (the paper's L(theta)), which learns the mean of the teacher's actions in a state. > 0:
     a mode-seeking loss of this width (``bc.imitation_loss``): where the teacher turns hard left in some
@@ -69,8 +73,8 @@ class AgentConfig:
 
     @property
     def window(self) -> int:
-        """States per sample the networks see: H for the LSTM variants, 1 otherwise."""
-        return self.history if self.recurrent else 1
+        """States per sample the networks see: H for the LSTM variants (and an LSTM IL actor), 1 otherwise."""
+        return self.history if self.recurrent or (self.il_lstm and self.algorithm in ("il", "il-td3")) else 1
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -87,8 +91,10 @@ class AgentConfig:
 
 
 def network_configs(algorithm: str, *, history: int = 4, hidden: tuple[int, ...] = (128, 128),
-                    lstm_hidden: int = 64, obs_dim: int = 38, act_dim: int = 2) -> dict[str, NetworkConfig]:
-    """The networks ``algorithm`` trains, by name: ``il_actor`` (feed-forward BC), ``actor`` and ``critic``."""
+                    lstm_hidden: int = 64, obs_dim: int = 38, act_dim: int = 2,
+                    il_lstm: bool = False) -> dict[str, NetworkConfig]:
+    """The networks ``algorithm`` trains, by name: ``il_actor`` (BC; feed-forward unless ``il_lstm``), ``actor``
+    and ``critic``."""
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; expected one of {', '.join(ALGORITHMS)}")
     feed_forward = NetworkConfig(obs_dim, act_dim, tuple(hidden), 0, 1)
@@ -96,7 +102,7 @@ def network_configs(algorithm: str, *, history: int = 4, hidden: tuple[int, ...]
     rl = recurrent if algorithm in ("td3-lstm", "il-td3") else feed_forward
     configs: dict[str, NetworkConfig] = {}
     if algorithm in ("il", "il-td3"):
-        configs["il_actor"] = feed_forward
+        configs["il_actor"] = recurrent if il_lstm else feed_forward
     if algorithm != "il":
         configs["actor"] = rl
         configs["critic"] = rl
@@ -105,4 +111,4 @@ def network_configs(algorithm: str, *, history: int = 4, hidden: tuple[int, ...]
 
 def agent_network_configs(config: AgentConfig) -> dict[str, NetworkConfig]:
     return network_configs(config.algorithm, history=config.history, hidden=config.hidden,
-                           lstm_hidden=config.lstm_hidden)
+                           lstm_hidden=config.lstm_hidden, il_lstm=config.il_lstm)
