@@ -395,6 +395,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--beams", type=int, default=run.beams, help="lidar beams when not randomised")
     parser.add_argument("--no-randomize", dest="randomize", action="store_false",
                         help="train without the simulator's domain randomisation")
+    parser.add_argument("--worlds", nargs="+", default=list(run.worlds), metavar="WORLD",
+                        help="training worlds (names or YAML paths), cycled in this order every --switch-every "
+                             f"episodes and split evenly for demonstrations (default: the paper's three, "
+                             f"{' '.join(run.worlds)}; train-4 adds the test world's kinds of structure)")
     parser.add_argument("--switch-every", type=int, default=run.switch_every,
                         help="episodes per training world before switching to the next")
     parser.add_argument("--demo-steps", type=int, default=run.demo_steps,
@@ -460,7 +464,8 @@ def main(argv: list[str]) -> int:
             agent = AgentConfig(algorithm=args.algo, **{k: getattr(args, k) for k in agent_fields
                                                         if hasattr(args, k)}, hidden=tuple(args.hidden))
             run = RunConfig(algorithm=args.algo, episodes=args.episodes, seed=args.seed, num_envs=args.num_envs,
-                            beams=args.beams, randomize=args.randomize, switch_every=args.switch_every,
+                            beams=args.beams, randomize=args.randomize, worlds=tuple(args.worlds),
+                            switch_every=args.switch_every,
                             demo_steps=args.demo_steps, execute_noise=args.execute_noise,
                             dagger_rounds=args.dagger_rounds, bags=tuple(map(str, args.bags)),
                             checkpoint_every=args.checkpoint_every, max_minutes=args.max_minutes)

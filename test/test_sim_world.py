@@ -1,5 +1,7 @@
 """World files: the shipped worlds load, fixed runs are free, and bad files give clear errors."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,21 @@ def test_shipped_worlds_load(name):
     run = world.sample_episode(np.random.default_rng(0))
     assert np.hypot(run.goal[0] - run.start[0], run.goal[1] - run.start[1]) >= world.min_goal_distance
     assert np.all(world.static_clearance(np.array([run.start[:2], run.goal])) >= world.clearance)
+
+
+def test_train_4_patrols_keep_clear_of_its_walls_and_its_teacher_reaches_goals():
+    """The optional fourth training world: its patrol loops are free, and the teacher that labels the
+    demonstrations gets through its gap, doorway and pockets."""
+    from iltd3_nav.evaluation import evaluate
+    from iltd3_nav.sim.expert import teaching_expert
+
+    world = load_world("train-4")
+    for disc in (m for m in world.moving if m.waypoints is not None):
+        loop = np.vstack([disc.waypoints, disc.waypoints[:1]])
+        path = np.concatenate([np.linspace(a, b, 50) for a, b in itertools.pairwise(loop)])
+        assert world.static_clearance(path).min() > disc.radius
+    result = evaluate(teaching_expert(), world="train-4", episodes=8, beams=90, seed=0)
+    assert result.success_rate >= 0.5 and result.collisions == 0
 
 
 def test_test_world_has_50_free_fixed_runs_and_moving_obstacles():

@@ -55,6 +55,17 @@ def test_il_td3_trains_switches_worlds_resumes_and_exports(tmp_path):
     assert policy.last_q.shape == (2,)
 
 
+def test_worlds_sets_the_training_worlds_in_order(tmp_path):
+    run = tmp_path / "run"
+    assert train_main(["--algo", "il-td3", "--episodes", "3", "--worlds", "train-4", "train-2", "--out", str(run),
+                       *TOY]) == 0
+    assert [r["world"] for r in rows(run)[:3]] == ["train-4", "train-4", "train-2"]
+    demos = json.loads((run / "demonstrations.json").read_text())
+    assert demos["pairs"] == 2 * 2 * 15 * 2  # (expert + 1 DAgger round) x 2 worlds x 30 / 2 steps x 2 envs
+    assert export_main([str(run), "-o", str(tmp_path / "m.pt")]) == 0
+    assert NavigationPolicy.load(tmp_path / "m.pt").metadata["train_worlds"] == ["train-4", "train-2"]
+
+
 @pytest.mark.parametrize("algorithm", ["il", "ddpg"])
 def test_other_algorithms_train_and_export(tmp_path, algorithm):
     run = tmp_path / algorithm

@@ -30,7 +30,7 @@ from iltd3_nav.sim.geometry import (
 )
 
 WORLDS_DIR = Path(__file__).with_name("worlds")
-WORLD_NAMES = ("train-1", "train-2", "train-3", "test")
+WORLD_NAMES = ("train-1", "train-2", "train-3", "train-4", "test")
 
 
 class WorldError(ValueError):
