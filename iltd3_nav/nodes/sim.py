@@ -56,7 +56,7 @@ GOAL_RESEND_DELAY = 1.0  # s of wall time; see on_goal_matched
 
 
 PARAMETERS = (
-    Param("world", "test", "world name (train-1, train-2, train-3, test) or path of a world YAML file"),
+    Param("world", "test", "world name (train-1 ... train-4, test) or path of a world YAML file"),
     Param("run", 0, "first episode: index into the world's fixed runs; -1 (or a world without runs): random"),
     Param("start", None, "first episode's start [x, y, yaw] (m, rad); with 'goal' it overrides 'run'"),
     Param("goal", None, "first episode's goal [x, y] (m); with 'start' it overrides 'run'"),
