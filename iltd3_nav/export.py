@@ -70,6 +70,10 @@ def export_policy(
         raise ValueError(f"unknown algorithm {algorithm!r}; expected one of {ALGORITHMS}")
     if network.obs_dim != observation.size:
         raise ValueError(f"networks take {network.obs_dim} inputs but the observation has {observation.size}")
+    histories = {a.config.history for a in actors if a.config.recurrent}
+    if histories - {network.history}:
+        raise ValueError(f"recurrent actors with histories {sorted(histories)}: the policy keeps one, "
+                         f"H = {network.history}")
     module = StreamingPolicy([a.eval() for a in actors], None if critic is None else critic.eval(),
                              network.history)
     with warnings.catch_warnings():  # torch 2.13 flags TorchScript as deprecated; it is still the format
@@ -82,6 +86,7 @@ def export_policy(
         "history": network.history,
         "network": network.to_dict(),
         "proposers": list(PROPOSERS[algorithm]),
+        "proposer_networks": [a.config.to_dict() for a in actors],
         "selection": "highest Q1" if critic is not None else "single actor",
         "control_period": float(control_period),
         "action_limits": action_limits.to_dict(),

@@ -1,11 +1,11 @@
 """``iltd3 train``: train il / ddpg / td3 / td3-lstm / il-td3 in the simulator on the paper's schedule.
 
 Schedule (paper): three training worlds of rising difficulty, switched every 100 episodes (train-1, train-2,
-train-3, train-1, ...), counted over all vectorised envs together. IL is cloned from expert demonstrations
-recorded on the same three worlds; IL-TD3 first does exactly that, then trains TD3-LSTM with the frozen IL actor
-as the second proposer. A run folder holds ``episodes.csv`` (one row per finished episode), ``bc.csv``,
-TensorBoard events (``tb/``), ``config.json`` and ``checkpoint.pt`` (latest; ``--resume`` continues from it,
-``iltd3 export RUN -o model.pt`` exports it).
+train-3, train-1, ...), counted over all vectorised envs together (``--worlds`` changes the list). IL is cloned
+from expert demonstrations recorded on the same worlds; IL-TD3 first does exactly that, then trains TD3-LSTM with
+the frozen IL actor as the second proposer. A run folder holds ``episodes.csv`` (one row per finished episode),
+``bc.csv``, TensorBoard events (``tb/``), ``config.json`` and ``checkpoint.pt`` (latest; ``--resume`` continues
+from it, ``iltd3 export RUN -o model.pt`` exports it).
 """
 
 from __future__ import annotations
@@ -191,7 +191,7 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
             outcomes += demos.outcomes
         seq, valid = (np.concatenate(part) for part in zip(*(d.windows(network.history) for d in recorded),
                                                            strict=True))
-        actor, round_losses = fit(seq, valid, np.concatenate([d.pairs()[1] for d in recorded]))
+        actor, round_losses = fit(seq, valid, np.concatenate([d.labels() for d in recorded]))
         losses += [(round_, epoch, loss) for epoch, loss in enumerate(round_losses)]
         rounds.append({"round": round_, "driver": "teacher" if round_ == 0 else "clone",
                        "pairs": len(seq),
@@ -292,7 +292,7 @@ class Trainer:
         """IL-TD3's warm start: clone the TD3-LSTM actor on the demonstrations' windows, fill the buffer."""
         windows = [d.windows(self.agent.window) for d in demonstrations]
         actor, losses = train_bc(np.concatenate([w[0] for w in windows]),
-                                 np.concatenate([d.pairs()[1] for d in demonstrations]), self.agent,
+                                 np.concatenate([d.labels() for d in demonstrations]), self.agent,
                                  seed=self.run.seed, progress=self.progress, network=self.nets["actor"],
                                  valid=np.concatenate([w[1] for w in windows]))
         self.learner.warm_start(actor)
@@ -381,7 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="iltd3 train", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         description="Train one algorithm on the paper's schedule (worlds train-1/2/3 switched every 100 "
-                    "episodes) and write a run folder: episodes.csv, TensorBoard tb/, checkpoint.pt "
+                    "episodes; see --worlds) and write a run folder: episodes.csv, TensorBoard tb/, checkpoint.pt "
                     "(export it with `iltd3 export RUN -o model.pt`).")
     parser.add_argument("--algo", choices=ALGORITHMS, default=run.algorithm, help="algorithm to train")
     parser.add_argument("--episodes", type=int, default=run.episodes,
@@ -397,8 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="train without the simulator's domain randomisation")
     parser.add_argument("--worlds", nargs="+", default=list(run.worlds), metavar="WORLD",
                         help="training worlds (names or YAML paths), cycled in this order every --switch-every "
-                             f"episodes and split evenly for demonstrations (default: the paper's three, "
-                             f"{' '.join(run.worlds)}; train-4 adds the test world's kinds of structure)")
+                             "episodes and split evenly for demonstrations; the default is the paper's three, "
+                             "train-4 adds the test world's kinds of structure")
     parser.add_argument("--switch-every", type=int, default=run.switch_every,
                         help="episodes per training world before switching to the next")
     parser.add_argument("--demo-steps", type=int, default=run.demo_steps,
@@ -422,7 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
                         ("exploration_noise", "std of Gaussian action noise while training"),
                         ("tau", "soft target update rate"), ("policy_noise", "TD3 target smoothing std"),
                         ("noise_clip", "TD3 target smoothing clip"), ("policy_delay", "TD3 actor update period"),
-                        ("history", "H: states the LSTM sees (td3-lstm, il-td3)"),
+                        ("history", "H: states the LSTMs see (td3-lstm, il-td3; the IL actor with --il-lstm)"),
                         ("lstm_hidden", "LSTM width"), ("reward_scale", "reward multiplier for the critics"),
                         ("learning_starts", "transitions before the first update"),
                         ("updates_per_step", "gradient updates per transition"),
@@ -437,12 +437,22 @@ def build_parser() -> argparse.ArgumentParser:
     hyper.add_argument("--hidden", type=int, nargs="+", default=list(defaults.hidden),
                        help="hidden layer widths of every MLP")
     hyper.add_argument("--il-lstm", action="store_true",
-                       help="il / il-td3: the IL actor reads the last H states through an LSTM (default: the "
+                       help="il / il-td3: the IL actor reads the last H states through an LSTM (off: the "
                             "paper's feed-forward clone of one state)")
     hyper.add_argument("--no-warm-start", dest="warm_start", action="store_false",
                        help="il-td3: start the TD3-LSTM actor untrained and the replay buffer empty (the paper's "
                             "plain IL-TD3) instead of from the demonstrations")
     return parser
+
+
+def checked_worlds(worlds: list[str]) -> tuple[str, ...]:
+    """``--worlds`` loaded once now (a typo must not surface hundreds of episodes in), YAML paths made absolute
+    so that ``--resume`` works from any directory. Raises ``WorldError``."""
+    from iltd3_nav.sim.world import WORLD_NAMES, load_world
+
+    for world in worlds:
+        load_world(world)
+    return tuple(w if w in WORLD_NAMES else str(Path(w).resolve()) for w in worlds)
 
 
 def main(argv: list[str]) -> int:
@@ -460,11 +470,12 @@ def main(argv: list[str]) -> int:
             if (out / CHECKPOINT_NAME).exists():
                 print(f"iltd3 train: {out} already holds a run; use --resume or another --out", file=sys.stderr)
                 return 2
+            worlds = checked_worlds(args.worlds)
             agent_fields = {f.name for f in fields(AgentConfig)} - {"algorithm", "extra", "hidden"}
             agent = AgentConfig(algorithm=args.algo, **{k: getattr(args, k) for k in agent_fields
                                                         if hasattr(args, k)}, hidden=tuple(args.hidden))
             run = RunConfig(algorithm=args.algo, episodes=args.episodes, seed=args.seed, num_envs=args.num_envs,
-                            beams=args.beams, randomize=args.randomize, worlds=tuple(args.worlds),
+                            beams=args.beams, randomize=args.randomize, worlds=worlds,
                             switch_every=args.switch_every,
                             demo_steps=args.demo_steps, execute_noise=args.execute_noise,
                             dagger_rounds=args.dagger_rounds, bags=tuple(map(str, args.bags)),

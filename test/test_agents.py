@@ -206,7 +206,7 @@ def test_demonstration_windows_are_what_the_actor_sees_while_acting():
     window = HistoryWindow(num_envs=2, history=3, obs_dim=38)
     for t in range(len(demos.obs)):
         window.push(demos.obs[t], demos.episode_step[t] == 0)
-        rows = slice(2 * t, 2 * t + 2)  # pairs() order: step-major, then env
+        rows = slice(2 * t, 2 * t + 2)  # labels() order: step-major, then env
         np.testing.assert_array_equal(valid[rows], window.valid)
         np.testing.assert_array_equal(seq[rows][valid[rows]], window.seq[window.valid])
     assert valid[:, -1].all() and not valid[:2, :2].any()

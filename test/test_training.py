@@ -105,7 +105,11 @@ def test_an_lstm_il_actor_clones_windows_of_bags_and_of_dagger_rounds(tmp_path):
     assert export_main([str(run), "-o", str(tmp_path / "m.pt")]) == 0
     il_actor = load_checkpoint(run / "checkpoint.pt")["networks"]["il_actor"]["config"]
     assert (il_actor["history"], il_actor["lstm_hidden"]) == (3, 8), "the IL actor reads the TD3 actor's window"
-    assert NavigationPolicy.load(tmp_path / "m.pt").metadata["proposers"] == ["il_actor", "actor"]
+    assert train_main(["--resume", "--episodes", "3", "--out", str(run), "--no-progress", "--no-tensorboard"]) == 0
+    assert len(rows(run)) >= 3, "a run with an LSTM IL actor resumes"
+    metadata = NavigationPolicy.load(tmp_path / "m.pt").metadata
+    assert metadata["proposers"] == ["il_actor", "actor"]
+    assert [n["lstm_hidden"] for n in metadata["proposer_networks"]] == [8, 8], "the file says both are recurrent"
 
 
 def test_il_td3_clones_bags_then_trains_td3_in_the_simulator(tmp_path):
@@ -144,6 +148,10 @@ def test_user_mistakes_get_messages_not_tracebacks(tmp_path, capsys):
     assert "no such checkpoint" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--algo", "ppo", "--out", "x"])
+    assert train_main(["--worlds", "train-1", "train-9", "--out", str(tmp_path / "typo"), *TOY]) == 1
+    assert "unknown world 'train-9'" in capsys.readouterr().err and not (tmp_path / "typo").exists()
+    assert train_main(["--algo", "td3", "--il-lstm", "--out", str(tmp_path / "td3"), *TOY]) == 1
+    assert "td3 has none" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -21,7 +21,7 @@ import torch
 from torch.nn import functional
 from tqdm import tqdm
 
-from iltd3_nav.agents.config import AgentConfig, agent_network_configs
+from iltd3_nav.agents.config import AgentConfig, network_configs
 from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer, episode_windows
 from iltd3_nav.models import Actor, NetworkConfig
 
@@ -41,15 +41,18 @@ class Demonstrations:
     episode_step: np.ndarray
     outcomes: list[str]
 
-    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
-        """Flat (state, expert action) pairs for cloning."""
-        return self.obs.reshape(-1, self.obs.shape[-1]), self.action.reshape(-1, self.action.shape[-1])
+    def labels(self) -> np.ndarray:
+        """The expert's actions (N, 2) in pair order: step-major, then env (``windows`` uses the same order)."""
+        return self.action.reshape(-1, self.action.shape[-1])
 
     def windows(self, history: int) -> tuple[np.ndarray, np.ndarray]:
-        """Each pair's window of the last ``history`` states (N, H, D) and its mask (N, H), in ``pairs`` order:
+        """Each pair's window of the last ``history`` states (N, H, D) and its mask (N, H), in ``labels`` order:
         the windows the replay buffer rebuilds (the runtime and ``HistoryWindow`` mask the same way), so an LSTM
         actor cloned on them sees at run time what it saw here."""
         steps, envs, dim = self.obs.shape
+        if np.any(self.episode_step[0] != 0):  # a window must not reach into the previous env's rows
+            raise ValueError(f"demonstrations must start an episode in every env at t = 0, not at episode steps "
+                             f"{self.episode_step[0].tolist()}")
         seq, valid = episode_windows(self.obs.transpose(1, 0, 2).reshape(-1, dim),  # env by env, in time order
                                      self.episode_step.T.reshape(-1), history)
         pair_rows = (np.arange(envs)[None, :] * steps + np.arange(steps)[:, None]).reshape(-1)
@@ -140,7 +143,8 @@ def train_bc(states: np.ndarray, actions: np.ndarray, config: AgentConfig | None
     """
     config = config or AgentConfig(algorithm="il")
     torch.manual_seed(seed)
-    actor = Actor(network or agent_network_configs(config)["il_actor"])
+    actor = Actor(network or network_configs("il", history=config.history, hidden=config.hidden,
+                                             lstm_hidden=config.lstm_hidden, il_lstm=config.il_lstm)["il_actor"])
     optimizer = torch.optim.Adam(actor.parameters(), lr=config.bc_lr)
     x = torch.as_tensor(states, dtype=torch.float32)
     x = x[:, None] if x.ndim == 2 else x

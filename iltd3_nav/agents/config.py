@@ -61,6 +61,8 @@ class AgentConfig:
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
             raise ValueError(f"unknown algorithm {self.algorithm!r}; expected one of {', '.join(ALGORITHMS)}")
+        if self.il_lstm and self.algorithm not in ("il", "il-td3"):
+            raise ValueError(f"il_lstm is an option of the IL actor: {self.algorithm} has none")
 
     @property
     def twin(self) -> bool:
@@ -74,7 +76,7 @@ class AgentConfig:
     @property
     def window(self) -> int:
         """States per sample the networks see: H for the LSTM variants (and an LSTM IL actor), 1 otherwise."""
-        return self.history if self.recurrent or (self.il_lstm and self.algorithm in ("il", "il-td3")) else 1
+        return self.history if self.recurrent or (self.il_lstm and self.algorithm == "il") else 1
 
     def to_dict(self) -> dict:
         data = asdict(self)

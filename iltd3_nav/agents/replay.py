@@ -92,8 +92,9 @@ class ReplayBuffer:
 
 def episode_windows(obs: np.ndarray, episode_step: np.ndarray, history: int) -> tuple[np.ndarray, np.ndarray]:
     """Offline windows, the buffer's rule: rows (N, D) in time order, ``episode_step`` (N,) the steps each row's
-    episode had taken before it. Returns each row's last ``history`` states (N, H, D) and their validity (N, H):
-    a step k back is valid if k <= its episode step (left padding otherwise, like ``ReplayBuffer.windows``)."""
+    episode had taken before it (those earlier rows of its episode must be in ``obs``, right before it).
+    Returns each row's last ``history`` states (N, H, D) and their validity (N, H): a step k back is valid if
+    k <= its episode step (left padding otherwise, like ``ReplayBuffer.windows``)."""
     back = np.arange(history - 1, -1, -1)
     idx = np.maximum(np.arange(len(obs))[:, None] - back[None, :], 0)
     return obs[idx], back[None, :] <= np.asarray(episode_step)[:, None]

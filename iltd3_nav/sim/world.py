@@ -180,7 +180,7 @@ def world_from_dict(data: dict, source: str = "<dict>") -> World:
 
 
 def load_world(name_or_path: str | Path) -> World:
-    """A shipped world by name (``train-1``, ``train-2``, ``train-3``, ``test``) or a YAML file by path."""
+    """A shipped world by name (``WORLD_NAMES``) or a YAML file by path."""
     path = Path(name_or_path)
     if str(name_or_path) in WORLD_NAMES:
         path = WORLDS_DIR / f"{name_or_path}.yaml"
