@@ -10,7 +10,7 @@ import pytest
 from iltd3_nav.agents.checkpoint import load_checkpoint
 from iltd3_nav.export import main as export_main
 from iltd3_nav.runtime import NavigationPolicy
-from iltd3_nav.training import build_parser
+from iltd3_nav.training import RunConfig, build_parser
 from iltd3_nav.training import main as train_main
 
 pytest.importorskip("iltd3_nav.sim.expert")
@@ -110,6 +110,24 @@ def test_an_lstm_il_actor_clones_windows_of_bags_and_of_dagger_rounds(tmp_path):
     metadata = NavigationPolicy.load(tmp_path / "m.pt").metadata
     assert metadata["proposers"] == ["il_actor", "actor"]
     assert [n["lstm_hidden"] for n in metadata["proposer_networks"]] == [8, 8], "the file says both are recurrent"
+
+
+def test_bag_windows_stop_at_each_episode_start(tmp_path):
+    from iltd3_nav.dataset import FORMAT_VERSION, Dataset
+    from iltd3_nav.training import bag_demonstrations, env_metadata
+
+    starts = np.array([1, 0, 0, 1, 0, 1, 0, 0, 0], bool)  # episodes of 3, 2 and 4 rows
+    rows = len(starts)
+    obs = np.repeat(np.arange(rows, dtype=np.float32)[:, None], 38, axis=1)
+    meta = {"format_version": FORMAT_VERSION, **{k: env_metadata(RunConfig())[k]
+                                                 for k in ("observation", "action_limits")}}
+    dataset = Dataset(obs=obs, actions=np.zeros((rows, 2), np.float32), episode_starts=starts,
+                      episode_ids=np.cumsum(starts) - 1, times=np.arange(rows) * 0.1, poses=np.zeros((rows, 3)),
+                      goals=np.zeros((rows, 2)), commands=np.zeros((rows, 2)), metadata=meta)
+    seq, valid, actions, summary = bag_demonstrations((str(dataset.save(tmp_path / "d.npz")),), 3, False)
+    assert valid.sum(axis=1).tolist() == [1, 2, 3, 1, 2, 1, 2, 3, 3] and summary["episodes"] == 3
+    assert actions.shape == (rows, 2)
+    assert seq[8, :, 0].tolist() == [6, 7, 8] and seq[4, valid[4], 0].tolist() == [3, 4]
 
 
 def test_il_td3_clones_bags_then_trains_td3_in_the_simulator(tmp_path):
