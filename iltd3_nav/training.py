@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from iltd3_nav.agents.bc import Demonstrations, actor_driver, collect_demonstrations, train_bc
 from iltd3_nav.agents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
-from iltd3_nav.agents.config import ALGORITHMS, AgentConfig, agent_network_configs
+from iltd3_nav.agents.config import ALGORITHMS, AgentConfig, agent_network_configs, il_network
 from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer, episode_windows
 from iltd3_nav.agents.td3 import ActorCritic
 from iltd3_nav.export import CONTROL_PERIOD
@@ -170,7 +170,8 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
     rounds, losses = [], []
     recorded: list[Demonstrations] = []
     actor: Actor | None = None
-    network = agent_network_configs(agent)["il_actor"]
+    network = il_network(agent)
+    windows: list[tuple[np.ndarray, np.ndarray]] = []  # per recorded part, computed once for every later round
 
     def fit(seq: np.ndarray, valid: np.ndarray, actions: np.ndarray) -> tuple[Actor, list[float]]:
         return train_bc(seq, actions, agent, seed=run.seed, progress=progress, network=network, valid=valid)
@@ -188,9 +189,9 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
                 driver=None if actor is None else actor_driver(actor, run.num_envs),
                 execute_noise=run.execute_noise if actor is None else 0.0, seed=seed, progress=progress)
             recorded.append(demos)
+            windows.append(demos.windows(network.history))
             outcomes += demos.outcomes
-        seq, valid = (np.concatenate(part) for part in zip(*(d.windows(network.history) for d in recorded),
-                                                           strict=True))
+        seq, valid = (np.concatenate(part) for part in zip(*windows, strict=True))
         actor, round_losses = fit(seq, valid, np.concatenate([d.labels() for d in recorded]))
         losses += [(round_, epoch, loss) for epoch, loss in enumerate(round_losses)]
         rounds.append({"round": round_, "driver": "teacher" if round_ == 0 else "clone",

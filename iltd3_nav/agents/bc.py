@@ -21,7 +21,7 @@ import torch
 from torch.nn import functional
 from tqdm import tqdm
 
-from iltd3_nav.agents.config import AgentConfig, network_configs
+from iltd3_nav.agents.config import AgentConfig, il_network
 from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer, episode_windows
 from iltd3_nav.models import Actor, NetworkConfig
 
@@ -41,6 +41,12 @@ class Demonstrations:
     episode_step: np.ndarray
     outcomes: list[str]
 
+    def _check_starts(self, doing: str) -> None:
+        """Both the windows and the buffer rebuild episodes from ``episode_step``: every env must start one at t = 0."""
+        if np.any(self.episode_step[0] != 0):
+            raise ValueError(f"demonstrations starting at episode steps {self.episode_step[0].tolist()} (not 0 in "
+                             f"every env) cannot {doing}")
+
     def labels(self) -> np.ndarray:
         """The expert's actions (N, 2) in pair order: step-major, then env (``windows`` uses the same order)."""
         return self.action.reshape(-1, self.action.shape[-1])
@@ -50,9 +56,7 @@ class Demonstrations:
         the windows the replay buffer rebuilds (the runtime and ``HistoryWindow`` mask the same way), so an LSTM
         actor cloned on them sees at run time what it saw here."""
         steps, envs, dim = self.obs.shape
-        if np.any(self.episode_step[0] != 0):  # a window must not reach into the previous env's rows
-            raise ValueError(f"demonstrations must start an episode in every env at t = 0, not at episode steps "
-                             f"{self.episode_step[0].tolist()}")
+        self._check_starts(f"give windows of {history} states")  # a window must not reach into another env's rows
         seq, valid = episode_windows(self.obs.transpose(1, 0, 2).reshape(-1, dim),  # env by env, in time order
                                      self.episode_step.T.reshape(-1), history)
         pair_rows = (np.arange(envs)[None, :] * steps + np.arange(steps)[:, None]).reshape(-1)
@@ -60,9 +64,10 @@ class Demonstrations:
 
     def fill(self, buffer: ReplayBuffer) -> None:
         """Append the executed transitions, in order, to a replay buffer with one ring per env of this run."""
-        if buffer.num_envs != self.obs.shape[1] or np.any(self.episode_step[0] != 0):
-            raise ValueError(f"demonstrations of {self.obs.shape[1]} envs starting at episode steps "
-                             f"{self.episode_step[0].tolist()} cannot fill a buffer of {buffer.num_envs} rings")
+        doing = f"fill a buffer of {buffer.num_envs} rings"
+        if buffer.num_envs != self.obs.shape[1]:
+            raise ValueError(f"demonstrations of {self.obs.shape[1]} envs cannot {doing}")
+        self._check_starts(doing)
         for t in range(len(self.obs)):
             buffer.add(self.obs[t], self.executed[t], self.reward[t], self.next_obs[t], self.terminated[t],
                        self.episode_step[t])
@@ -143,8 +148,7 @@ def train_bc(states: np.ndarray, actions: np.ndarray, config: AgentConfig | None
     """
     config = config or AgentConfig(algorithm="il")
     torch.manual_seed(seed)
-    actor = Actor(network or network_configs("il", history=config.history, hidden=config.hidden,
-                                             lstm_hidden=config.lstm_hidden, il_lstm=config.il_lstm)["il_actor"])
+    actor = Actor(network or il_network(config))
     optimizer = torch.optim.Adam(actor.parameters(), lr=config.bc_lr)
     x = torch.as_tensor(states, dtype=torch.float32)
     x = x[:, None] if x.ndim == 2 else x

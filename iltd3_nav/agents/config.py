@@ -111,6 +111,12 @@ def network_configs(algorithm: str, *, history: int = 4, hidden: tuple[int, ...]
     return configs
 
 
+def il_network(config: AgentConfig) -> NetworkConfig:
+    """The IL actor ``config`` clones (whatever its algorithm: BC itself needs no critic)."""
+    return network_configs("il", history=config.history, hidden=config.hidden, lstm_hidden=config.lstm_hidden,
+                           il_lstm=config.il_lstm)["il_actor"]
+
+
 def agent_network_configs(config: AgentConfig) -> dict[str, NetworkConfig]:
     return network_configs(config.algorithm, history=config.history, hidden=config.hidden,
                            lstm_hidden=config.lstm_hidden, il_lstm=config.il_lstm)
