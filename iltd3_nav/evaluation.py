@@ -5,7 +5,8 @@ A ``Controller`` sees a ``VecNavEnv`` batch: ``reset(env)`` before the episodes 
 through ``PolicyController``, the raw scans and odometry exactly as on a robot); the expert reads the env's
 ground truth; DWA reads the raw scans and odometry.
 
-``iltd3 evaluate --model models/iltd3.pt`` (or ``--baseline expert|teacher|dwa``) runs the test world's 50 fixed runs.
+``iltd3 evaluate --model models/iltd3.pt`` (or ``--baseline expert|teacher|dwa|dwa-teacher``) runs the test
+world's 50 fixed runs.
 """
 
 from __future__ import annotations
@@ -103,8 +104,13 @@ class PolicyController:
         return actions
 
 
+BASELINES = ("expert", "teacher", "dwa", "dwa-teacher")
+"""Built-in controllers: the privileged expert, it configured to teach (the planner teacher), classical DWA, and
+DWA told where the discs will be (the DWA teacher, ``iltd3 train --teacher dwa``)."""
+
+
 def make_controller(baseline: str | None = None, model: str | Path | None = None) -> Controller:
-    """The controller a CLI asked for: an exported model file, or the ``expert`` / ``teacher`` / ``dwa`` baseline."""
+    """The controller a CLI asked for: an exported model file, or one of ``BASELINES``."""
     if model is not None:
         return PolicyController(model)
     if baseline == "expert":
@@ -119,7 +125,11 @@ def make_controller(baseline: str | None = None, model: str | Path | None = None
         from iltd3_nav.sim.dwa import DWAController
 
         return DWAController()
-    raise EvaluationError(f"unknown baseline {baseline!r}: use expert, teacher or dwa, or --model PATH")
+    if baseline == "dwa-teacher":
+        from iltd3_nav.sim.dwa import teaching_dwa
+
+        return teaching_dwa()
+    raise EvaluationError(f"unknown baseline {baseline!r}: use one of {', '.join(BASELINES)}, or --model PATH")
 
 
 def run_episodes(controller: Controller, world: World | str, runs: list[int], *, beams: int = 1800,
@@ -200,8 +210,9 @@ def main(argv: list[str]) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     who = parser.add_mutually_exclusive_group(required=True)
     who.add_argument("--model", type=Path, help="exported policy file (iltd3 export), e.g. models/iltd3.pt")
-    who.add_argument("--baseline", choices=("expert", "teacher", "dwa"),
-                     help="built-in controller instead of a model (teacher: the expert that labels IL data)")
+    who.add_argument("--baseline", choices=BASELINES,
+                     help="built-in controller instead of a model (teacher: the planner that labels IL data by "
+                          "default; dwa-teacher: the one `iltd3 train --teacher dwa` uses)")
     parser.add_argument("--world", default="test", help="world name or YAML path (default: test)")
     parser.add_argument("--episodes", type=int, default=50, help="episodes; fixed runs in order (default: 50)")
     parser.add_argument("--beams", type=int, default=1800, help="lidar beams over 360 deg (default: 1800)")

@@ -2,7 +2,7 @@
 
 Trains every algorithm for every seed (run folders under ``--runs``; a folder that already holds a finished run
 is reused, an unfinished one is resumed), exports each run, evaluates it on the test world's fixed runs, evaluates
-the DWA, expert and teacher baselines on the same runs, and writes to ``--out``:
+the DWA, expert and both teachers' baselines on the same runs, and writes to ``--out``:
 ``table2.md`` / ``table2.json`` (mean and spread over seeds, which the paper does not give, plus every
 per-seed figure), ``reward_curves.png`` (training reward per episode, like the paper's Figure 1) and
 ``trajectories_<method>.png`` (the first seed's test runs). Flags scale episodes and seeds down to fit a budget;
@@ -28,10 +28,12 @@ import torch
 from iltd3_nav.agents.checkpoint import CHECKPOINT_NAME
 from iltd3_nav.agents.config import ALGORITHMS, AgentConfig
 from iltd3_nav.export import export_checkpoint, git_revision
-from iltd3_nav.training import RunConfig, Trainer
+from iltd3_nav.training import TEACHERS, RunConfig, Trainer
 
 LABELS = {"il": "IL", "ddpg": "DDPG", "td3": "TD3", "td3-lstm": "TD3-LSTM", "il-td3": "IL-TD3",
-          "dwa": "DWA (classical)", "expert": "Expert (privileged)", "teacher": "Teacher (privileged, labels IL)"}
+          "dwa": "DWA (classical)", "expert": "Expert (privileged)",
+          "teacher": "Planner teacher (privileged, labels IL by default)",
+          "dwa-teacher": "DWA teacher (foresees the discs, labels IL with --teacher dwa)"}
 METRICS = ("success_rate", "avg_time_s", "avg_reward", "collisions", "timeouts")
 
 
@@ -133,6 +135,8 @@ def evaluate_controller(controller, args) -> tuple[dict, list]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from iltd3_nav.evaluation import BASELINES
+
     parser = argparse.ArgumentParser(
         prog="iltd3 reproduce", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         description="Train and evaluate every method (Table 2 of the paper) with several seeds; writes "
@@ -144,6 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--demo-steps", type=int, default=RunConfig.demo_steps, help="IL demonstration steps")
     parser.add_argument("--dagger-rounds", type=int, default=RunConfig.dagger_rounds, help="IL DAgger rounds")
     parser.add_argument("--num-envs", type=int, default=RunConfig.num_envs)
+    parser.add_argument("--teacher", choices=TEACHERS, default=RunConfig.teacher,
+                        help="who labels IL's demonstrations (see `iltd3 train --help`)")
     parser.add_argument("--bc-mode-width", type=float, default=AgentConfig.bc_mode_width,
                         help="IL and IL-TD3's cloning loss: 0 the paper's MSE, > 0 mode-seeking "
                              "(see `iltd3 train --help`)")
@@ -151,8 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="wall-clock cap per training run (0: none); a capped run is resumed next time")
     parser.add_argument("--eval-episodes", type=int, default=50, help="test runs per evaluation")
     parser.add_argument("--beams", type=int, default=1800, help="evaluation lidar beams")
-    parser.add_argument("--baselines", nargs="*", choices=("expert", "teacher", "dwa"),
-                        default=["dwa", "expert", "teacher"])
+    parser.add_argument("--baselines", nargs="*", choices=BASELINES, default=list(BASELINES))
     parser.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="run folders")
     parser.add_argument("--out", type=Path, default=Path("results"), help="where the tables and figures go")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
@@ -168,7 +173,7 @@ def main(argv: list[str]) -> int:
 
     started, revision = time.monotonic(), git_revision()  # the code that runs, not what HEAD is at the end
     run = RunConfig(episodes=args.episodes, num_envs=args.num_envs, demo_steps=args.demo_steps,
-                    dagger_rounds=args.dagger_rounds, max_minutes=args.max_minutes)
+                    dagger_rounds=args.dagger_rounds, teacher=args.teacher, max_minutes=args.max_minutes)
     agent = AgentConfig(bc_mode_width=args.bc_mode_width)
     args.out.mkdir(parents=True, exist_ok=True)
     world = load_world("test")
@@ -197,7 +202,7 @@ def main(argv: list[str]) -> int:
     reward_curves(args.runs, [a for a in args.algos if a != "il"], args.seeds, args.out / "reward_curves.png")
     settings = {"command": "iltd3 reproduce " + shlex.join(argv), "seeds": args.seeds, "episodes": args.episodes,
                 "demo_steps": args.demo_steps, "dagger_rounds": args.dagger_rounds, "num_envs": args.num_envs,
-                "bc_mode_width": args.bc_mode_width,
+                "teacher": args.teacher, "bc_mode_width": args.bc_mode_width,
                 "max_minutes_per_run": args.max_minutes, "eval_episodes": args.eval_episodes, "beams": args.beams,
                 "wall_clock_s": round(time.monotonic() - started, 1), "git_revision": revision,
                 "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, 1 torch thread",

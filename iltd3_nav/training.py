@@ -55,6 +55,8 @@ class RunConfig:
     """DART noise on the expert's executed actions while recording (labels stay clean)."""
     dagger_rounds: int = 2
     """Rounds in which the clone drives and the expert labels (0: plain behaviour cloning)."""
+    teacher: str = "planner"
+    """Who labels the demonstrations and DAgger rounds: one of ``TEACHERS`` (see ``make_teacher``)."""
     bags: tuple[str, ...] = ()
     """Recorded demonstrations (rosbag2 MCAP/sqlite3, ROS 1, or an ``iltd3 dataset`` .npz): IL clones these
     instead of the simulator's expert, with no DAgger rounds (nobody can label the clone's own states)."""
@@ -85,11 +87,22 @@ def make_env(world: str, run: RunConfig, seed: int):
                      randomization=training_randomization() if run.randomize else None)
 
 
-def make_expert():
-    """The demonstrator and DAgger labeller (``iltd3_nav.sim.expert.teaching_expert`` says why not the default)."""
-    from iltd3_nav.sim.expert import teaching_expert
+TEACHERS = ("planner", "dwa")
 
-    return teaching_expert()
+
+def make_teacher(name: str):
+    """The demonstrator and DAgger labeller: ``planner``, the privileged planner configured to teach
+    (``iltd3_nav.sim.expert.teaching_expert`` says why not the default expert), or ``dwa``, DWA told where the
+    discs will be (``iltd3_nav.sim.dwa.teaching_dwa`` says why)."""
+    if name == "planner":
+        from iltd3_nav.sim.expert import teaching_expert
+
+        return teaching_expert()
+    if name == "dwa":
+        from iltd3_nav.sim.dwa import teaching_dwa
+
+        return teaching_dwa()
+    raise ValueError(f"unknown teacher {name!r}: use one of {', '.join(TEACHERS)}")
 
 
 @dataclass
@@ -185,7 +198,7 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
         for k, world in enumerate(run.worlds):
             seed = run.seed * 1000 + 100 * round_ + k
             demos = collect_demonstrations(
-                make_expert(), make_env(world, run, seed=seed), max(1, run.demo_steps // len(run.worlds)),
+                make_teacher(run.teacher), make_env(world, run, seed=seed), max(1, run.demo_steps // len(run.worlds)),
                 driver=None if actor is None else actor_driver(actor, run.num_envs),
                 execute_noise=run.execute_noise if actor is None else 0.0, seed=seed, progress=progress)
             recorded.append(demos)
@@ -408,6 +421,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="il / il-td3: DART noise on the expert's executed actions while recording")
     parser.add_argument("--dagger-rounds", type=int, default=run.dagger_rounds,
                         help="il / il-td3: DAgger rounds after the expert's (clone drives, expert labels; 0: plain BC)")
+    parser.add_argument("--teacher", choices=TEACHERS, default=run.teacher,
+                        help="il / il-td3: who labels the demonstrations and DAgger rounds: planner (privileged "
+                             "map and discs; turns by a global cost field) or dwa (DWA on the scan, told where "
+                             "the discs will be)")
     parser.add_argument("--bags", nargs="+", default=[], metavar="BAG",
                         help="IL from recorded demonstrations (bag folders/files or an `iltd3 dataset` .npz) "
                              "instead of the simulator's expert; see `iltd3 dataset --help`")
@@ -479,7 +496,7 @@ def main(argv: list[str]) -> int:
                             beams=args.beams, randomize=args.randomize, worlds=worlds,
                             switch_every=args.switch_every,
                             demo_steps=args.demo_steps, execute_noise=args.execute_noise,
-                            dagger_rounds=args.dagger_rounds, bags=tuple(map(str, args.bags)),
+                            dagger_rounds=args.dagger_rounds, teacher=args.teacher, bags=tuple(map(str, args.bags)),
                             checkpoint_every=args.checkpoint_every, max_minutes=args.max_minutes)
             out.mkdir(parents=True, exist_ok=True)
             (out / "config.json").write_text(json.dumps({"run": run.to_dict(), "agent": agent.to_dict()},

@@ -1,10 +1,10 @@
-"""The privileged expert and the DWA baseline drive real episodes."""
+"""The privileged expert, the DWA baseline and the two teachers drive real episodes."""
 
 import numpy as np
 
 from iltd3_nav.evaluation import Controller, run_episodes
 from iltd3_nav.sim import Run, VecNavEnv
-from iltd3_nav.sim.dwa import DWAController
+from iltd3_nav.sim.dwa import DWAController, teaching_dwa
 from iltd3_nav.sim.expert import CostField, ExpertController, teaching_expert
 from iltd3_nav.sim.world import load_world, world_from_dict
 
@@ -55,15 +55,35 @@ def test_dwa_avoids_the_box_using_only_the_scan():
     assert run_episodes(DWAController(), world, [0], beams=360)[0].outcome in ("reached", "timeout", "collision")
 
 
+CROSSING = world_from_dict({"name": "crossing", "bounds": [0, 0, 8, 8], "time_limit": 40.0,
+                           # a disc crosses the robot's straight path just as the robot gets there
+                           "moving": [{"radius": 0.3, "speed": 0.5, "waypoints": [[4, 0.5], [4, 7.5]]}],
+                           "runs": [{"start": [1, 4, 0], "goal": [7, 4]}]})
+
+
+def test_the_dwa_teacher_foresees_a_crossing_disc_that_hits_plain_dwa():
+    plain = run_episodes(DWAController(), CROSSING, [0], beams=360)[0]
+    assert (plain.outcome, plain.hit) == ("collision", "moving")  # scan points are static to it
+    taught = run_episodes(teaching_dwa(), CROSSING, [0], beams=360)[0]
+    assert taught.outcome == "reached" and taught.min_clearance > 0.1
+    static = run_episodes(teaching_dwa(), ROOM, [0], beams=360)[0]
+    assert static.outcome == "reached" and static.min_clearance > 0.15  # its 0.2 m margin, not DWA's 0.1 m
+
+
 def test_the_teachers_label_depends_on_the_state_alone():
     env = VecNavEnv("train-3", 4, beams=90, seed=1)
     obs, _ = env.reset(seed=1)
-    for controller, memoryless in ((teaching_expert(), True), (ExpertController(), False)):
+    previous = np.tile([0.5, -1.0], (4, 1))  # as if the robot had just turned hard right
+    for controller, memoryless in ((teaching_expert(), True), (ExpertController(), False),
+                                   (teaching_dwa(), True), (DWAController(), False)):
         controller.reset(env)
         first = controller.act(obs, env)
-        controller.expert._previous = np.tile([0.5, -1.0], (4, 1))  # as if the robot had just turned hard right
+        if isinstance(controller, DWAController):
+            controller.dwa.previous = previous.copy()
+        else:
+            controller.expert._previous = previous.copy()
         second = controller.act(obs, env)
-        assert np.array_equal(first, second) == memoryless
+        assert np.array_equal(first, second) == memoryless, controller.name
 
 
 def test_the_teacher_keeps_wider_of_static_obstacles_than_the_expert():

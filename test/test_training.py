@@ -10,7 +10,7 @@ import pytest
 from iltd3_nav.agents.checkpoint import load_checkpoint
 from iltd3_nav.export import main as export_main
 from iltd3_nav.runtime import NavigationPolicy
-from iltd3_nav.training import RunConfig, build_parser
+from iltd3_nav.training import RunConfig, build_parser, make_teacher
 from iltd3_nav.training import main as train_main
 
 pytest.importorskip("iltd3_nav.sim.expert")
@@ -73,6 +73,16 @@ def test_other_algorithms_train_and_export(tmp_path, algorithm):
     model = tmp_path / f"{algorithm}.pt"
     assert export_main([str(run), "-o", str(model)]) == 0
     assert NavigationPolicy.load(model).metadata["algorithm"] == algorithm
+
+
+def test_the_teacher_flag_picks_who_labels_the_demonstrations(tmp_path):
+    assert make_teacher("planner").name == "teacher" and make_teacher("dwa").name == "dwa-teacher"
+    with pytest.raises(ValueError, match="unknown teacher 'human'"):
+        make_teacher("human")
+    run = tmp_path / "run"
+    assert train_main(["--algo", "il", "--teacher", "dwa", "--out", str(run), *TOY]) == 0
+    assert load_checkpoint(run / "checkpoint.pt")["run"]["teacher"] == "dwa"
+    assert RunConfig.from_dict({"seed": 3}).teacher == "planner"  # runs from before the flag resume as they were
 
 
 BAG_TOY = ["--bc-epochs", "3", "--hidden", "16", "16", "--no-progress", "--no-tensorboard"]
@@ -181,7 +191,7 @@ def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_
     argv = ["--algos", "il", "td3", "--seeds", "0", "1", "--episodes", "2", "--demo-steps", "15",
             "--dagger-rounds", "0", "--num-envs", "2", "--eval-episodes", "2", "--beams", "72",
             "--baselines", "dwa", "--runs", str(tmp_path / "runs"), "--out", str(out), "--no-progress",
-            "--bc-mode-width", "0.3"]
+            "--bc-mode-width", "0.3", "--teacher", "dwa"]
     assert reproduce_main(argv) == 0
     table = json.loads((out / "table2.json").read_text())
     assert [r["method"] for r in table["rows"]] == ["il", "td3", "dwa"]
@@ -189,9 +199,10 @@ def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_
     assert [s["seed"] for s in td3["per_seed"]] == [0, 1] and td3["summary"]["success_rate"]["n"] == 2
     assert all(s["episodes"] == 2 for s in td3["per_seed"])
     assert table["settings"]["seeds"] == [0, 1] and table["settings"]["wall_clock_s"] > 0
-    assert table["settings"]["bc_mode_width"] == 0.3
-    agent = load_checkpoint(tmp_path / "runs" / "il-s0" / "checkpoint.pt")["agent_config"]
-    assert agent["bc_mode_width"] == 0.3 and agent["algorithm"] == "il"
+    assert table["settings"]["bc_mode_width"] == 0.3 and table["settings"]["teacher"] == "dwa"
+    checkpoint = load_checkpoint(tmp_path / "runs" / "il-s0" / "checkpoint.pt")
+    assert checkpoint["agent_config"]["bc_mode_width"] == 0.3 and checkpoint["agent_config"]["algorithm"] == "il"
+    assert checkpoint["run"]["teacher"] == "dwa"
     md = (out / "table2.md").read_text()
     assert "| TD3 | 2 |" in md and "DWA" in md and "iltd3 reproduce --algos il td3" in md
     for name in ("reward_curves.png", "trajectories_il.png", "trajectories_td3.png", "trajectories_dwa.png"):

@@ -6,6 +6,12 @@ dynamic window) out as arcs in the robot frame, keeps the admissible ones (the r
 m/s^2 before the first lidar point within ``margin``), and maximises
 ``heading * alignment + clearance * gap + velocity * speed + progress * distance gained``.
 Scan points are treated as static. Standing still too long (a local minimum) triggers a rotate recovery.
+
+With foresight (``DWAController(foresight=True)``, the ``dwa-teacher``; privileged) it is also told where the
+moving discs will be at each rollout time: an arc that passes within ``moving_margin`` of a disc at the matching
+time is inadmissible, and when no arc is admissible it takes the one keeping the widest gap instead of stopping,
+since standing in a disc's path is no refuge (the discs ignore the robot). Everything else it decides from the
+scan and the goal alone, which is why it is a teacher the 36-sector policy can imitate (``teaching_dwa``).
 """
 
 from __future__ import annotations
@@ -25,14 +31,20 @@ class DWA:
     def __init__(self, limits: ActionLimits | None = None, *, horizon: float = 2.0, rollout_steps: int = 10,
                  margin: float = 0.1, heading: float = 1.0, clearance: float = 0.4, velocity: float = 1.0,
                  heading_time: float = 0.4, stuck_steps: int = 10, recovery_steps: int = 15,
-                 progress: float = 0.5, clearance_cap: float = 1.0, brake: float = 0.5, dt: float = 0.1) -> None:
+                 progress: float = 0.5, clearance_cap: float = 1.0, brake: float = 0.5, moving_margin: float = 0.15,
+                 window: bool = True, dt: float = 0.1) -> None:
         self.limits = limits or ActionLimits()
         self.commands = command_fan(self.limits.v_max, self.limits.w_max, 6, 11, self.limits.v_min)
         self.times = np.linspace(horizon / rollout_steps, horizon, rollout_steps)
         self.rollouts = arc_rollouts(np.zeros(3), self.commands[:, 0], self.commands[:, 1], self.times)  # (K, T, 3)
         self.margin, self.clearance_cap, self.brake = margin, clearance_cap, brake
+        self.moving_margin = moving_margin
         self.weights = (heading, clearance, velocity, progress)
+        # window=False: any command each step (a teacher's label is then a function of what it sees, not of its
+        # own previous command, which a policy never observes)
         self.max_change = np.array([0.4 * self.limits.v_max, 0.8 * self.limits.w_max]) * (dt / 0.1)
+        if not window:
+            self.max_change = np.array([np.inf, np.inf])
         self.horizon = horizon
         self.stuck_steps, self.recovery_steps = stuck_steps, recovery_steps
         self.heading_step = int(np.argmin(np.abs(self.times - heading_time)))
@@ -44,11 +56,15 @@ class DWA:
         self._recovering = np.zeros(num_envs, dtype=np.int64)
         self._turn = np.ones(num_envs)
 
-    def command(self, points: np.ndarray, goal: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(v, w) per env from obstacle points (E, P, 2), goal (E, 2) and robot radius (E,), robot frame."""
+    def command(self, points: np.ndarray, goal: np.ndarray, radius: np.ndarray, discs: np.ndarray | None = None,
+                disc_radii: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(v, w) per env from obstacle points (E, P, 2), goal (E, 2) and robot radius (E,), robot frame; with
+        foresight also the discs' centres (E, T, M, 2) at ``self.times`` (robot frame) and radii (M,)."""
         xy = self.rollouts[..., :2]  # (K, T, 2)
-        diff = xy[None, :, :, None, :] - points[:, None, None, :, :]  # (E, K, T, P, 2)
-        gap = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=-1)) - radius[:, None, None]  # (E, K, T)
+        # per coordinate: a numpy reduction over a length-2 axis is several times slower
+        dx = xy[None, :, :, None, 0] - points[:, None, None, :, 0]  # (E, K, T, P)
+        dy = xy[None, :, :, None, 1] - points[:, None, None, :, 1]
+        gap = np.sqrt(np.min(dx * dx + dy * dy, axis=-1)) - radius[:, None, None]  # (E, K, T)
         hit = gap < self.margin
         first_hit = np.where(hit.any(-1), hit.argmax(-1), len(self.times))
         # distance travelled before the first contact (the rollout's end if none)
@@ -57,6 +73,12 @@ class DWA:
         admissible = (self.commands[None, :, 0] ** 2 <= 2.0 * self.brake * travelled) | ~hit.any(-1)
         admissible &= first_hit > 0
         clearance = np.where(first_hit > 0, np.min(np.where(hit, np.inf, gap), axis=-1), 0.0)
+        foresight = discs is not None and disc_radii is not None and disc_radii.size > 0
+        if foresight:
+            disc_gap = (np.linalg.norm(xy[None, :, :, None, :] - discs[:, None], axis=-1)
+                        - disc_radii - radius[:, None, None, None]).min(axis=-1)  # (E, K, T), time-matched
+            admissible &= ~np.any(disc_gap < self.moving_margin, axis=-1)
+            clearance = np.minimum(clearance, np.maximum(disc_gap.min(axis=-1), 0.0))
         end = self.rollouts[:, -1]  # (K, 3)
         to_goal = goal[:, None, :] - end[None, :, :2]
         # heading is judged a short way into the arc, so a slow turn along an obstacle beats standing still
@@ -69,8 +91,12 @@ class DWA:
         h, c, v, p = self.weights
         score = (h * alignment + c * np.minimum(clearance, self.clearance_cap) / self.clearance_cap
                  + v * self.commands[None, :, 0] / self.limits.v_max + p * gained)
-        admissible &= within_window(self.commands, self.previous, self.max_change)
-        best = np.argmax(np.where(admissible, score, -np.inf), axis=1)
+        reachable = within_window(self.commands, self.previous, self.max_change)
+        admissible &= reachable
+        fallback = -np.inf
+        if foresight:  # nothing admissible: the reachable arc keeping the widest gap to map and discs
+            fallback = np.where(reachable, -1e3 + np.minimum(gap, disc_gap).min(axis=-1), -np.inf)
+        best = np.argmax(np.where(admissible, score, fallback), axis=1)
         chosen = self.commands[best]
         # rotate recovery (as in ROS navigation): standing still for stuck_steps, or no admissible command,
         # starts recovery_steps of turning in place towards the more open side of the scan
@@ -81,6 +107,8 @@ class DWA:
         self._turn = np.where(start, side, self._turn)
         self._recovering = np.where(start, self.recovery_steps, np.maximum(self._recovering - 1, 0))
         recover = self._recovering > 0
+        if foresight:  # a disc leaves no admissible arc: the widest-gap escape, not a turn on the spot
+            recover &= admissible.any(axis=1)
         chosen[recover] = np.stack([np.full(recover.sum(), self.limits.v_min),
                                     self._turn[recover] * self.limits.w_max], axis=-1)
         self._standing[recover] = 0
@@ -88,13 +116,22 @@ class DWA:
         return chosen[:, 0].copy(), chosen[:, 1].copy()
 
 
+def to_robot_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """World points (E, ..., 2) in the frame of each env's pose (E, 3)."""
+    shape = (len(pose),) + (1,) * (points.ndim - 2)
+    dx, dy = points[..., 0] - pose[:, 0].reshape(shape), points[..., 1] - pose[:, 1].reshape(shape)
+    c, s = np.cos(pose[:, 2]).reshape(shape), np.sin(pose[:, 2]).reshape(shape)
+    return np.stack([c * dx + s * dy, -s * dx + c * dy], axis=-1)
+
+
 class DWAController:
-    """DWA as an evaluation Controller: raw scans (through perception) and odometry in, normalised actions out."""
+    """DWA as an evaluation Controller: raw scans (through perception) and odometry in, normalised actions out.
 
-    name = "dwa"
+    ``foresight=True`` also hands it the discs' predicted positions (the env's ground truth, as the expert gets)."""
 
-    def __init__(self, bins: int = 120, view_range: float = 3.0, **dwa_kwargs) -> None:
-        self.bins, self.view_range = bins, view_range
+    def __init__(self, name: str = "dwa", bins: int = 120, view_range: float = 3.0, foresight: bool = False,
+                 **dwa_kwargs) -> None:
+        self.name, self.bins, self.view_range, self.foresight = name, bins, view_range, foresight
         self.dwa_kwargs = dwa_kwargs
         self.dwa: DWA | None = None
 
@@ -113,8 +150,22 @@ class DWAController:
                                           sectors=self.bins, max_range=self.view_range)
         bearing = sector_centers(self.bins)
         points = np.stack([ranges * np.cos(bearing), ranges * np.sin(bearing)], axis=-1)
-        x, y, yaw = env.odom_pose[:, 0], env.odom_pose[:, 1], env.odom_pose[:, 2]
-        dx, dy = env.goal[:, 0] - x, env.goal[:, 1] - y
-        goal = np.stack([np.cos(yaw) * dx + np.sin(yaw) * dy, -np.sin(yaw) * dx + np.cos(yaw) * dy], axis=-1)
-        v, w = self.dwa.command(points, goal, env.radius)
+        goal = to_robot_frame(env.goal, env.odom_pose)
+        discs = None
+        if self.foresight:
+            discs = to_robot_frame(env.predict_obstacles(self.dwa.times), env.pose)
+        v, w = self.dwa.command(points, goal, env.radius, discs, env.obstacle_radii)
         return env.robot.limits.to_normalized(v, w)
+
+
+def teaching_dwa() -> DWAController:
+    """DWA with foresight, configured to label imitation data (``iltd3 train --teacher dwa``).
+
+    Why beside the planner teacher (``iltd3_nav.sim.expert.teaching_expert``): that one turns by its global
+    cost-to-go field, which a policy that sees 36 sectors cannot know, so in states that look alike it turns
+    left in some and right in others. This one decides from the scan and the goal, plus the discs' motion,
+    which a policy with a history of scans can in principle infer. Like the planner teacher it may pick any
+    command each step (``window=False``) and keeps a wider margin (0.2 m, clearance weighted 1.0) than the
+    baseline, so a clone's small error is not a collision.
+    """
+    return DWAController(name="dwa-teacher", foresight=True, window=False, margin=0.2, clearance=1.0)
