@@ -73,12 +73,14 @@ class DWA:
         admissible = (self.commands[None, :, 0] ** 2 <= 2.0 * self.brake * travelled) | ~hit.any(-1)
         admissible &= first_hit > 0
         clearance = np.where(first_hit > 0, np.min(np.where(hit, np.inf, gap), axis=-1), 0.0)
-        foresight = discs is not None and disc_radii is not None and disc_radii.size > 0
-        if foresight:
+        foresight = discs is not None  # (a world without discs passes M = 0: the same rules, no disc to avoid)
+        if foresight and discs.shape[2]:
             disc_gap = (np.linalg.norm(xy[None, :, :, None, :] - discs[:, None], axis=-1)
                         - disc_radii - radius[:, None, None, None]).min(axis=-1)  # (E, K, T), time-matched
             admissible &= ~np.any(disc_gap < self.moving_margin, axis=-1)
             clearance = np.minimum(clearance, np.maximum(disc_gap.min(axis=-1), 0.0))
+        else:
+            disc_gap = np.full_like(gap, np.inf)
         end = self.rollouts[:, -1]  # (K, 3)
         to_goal = goal[:, None, :] - end[None, :, :2]
         # heading is judged a short way into the arc, so a slow turn along an obstacle beats standing still
@@ -94,7 +96,7 @@ class DWA:
         reachable = within_window(self.commands, self.previous, self.max_change)
         admissible &= reachable
         fallback = -np.inf
-        if foresight:  # nothing admissible: the reachable arc keeping the widest gap to map and discs
+        if foresight:  # nothing admissible: the reachable arc keeping the widest gap to the map and the discs
             fallback = np.where(reachable, -1e3 + np.minimum(gap, disc_gap).min(axis=-1), -np.inf)
         best = np.argmax(np.where(admissible, score, fallback), axis=1)
         chosen = self.commands[best]
