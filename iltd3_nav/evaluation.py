@@ -104,8 +104,8 @@ class PolicyController:
         return actions
 
 
-BASELINES = ("expert", "teacher", "dwa", "dwa-teacher")
-"""Built-in controllers: the privileged expert, it configured to teach (the planner teacher), classical DWA, and
+BASELINES = ("dwa", "expert", "teacher", "dwa-teacher")
+"""Built-in controllers: classical DWA, the privileged expert, it configured to teach (the planner teacher), and
 DWA told where the discs will be (the DWA teacher, ``iltd3 train --teacher dwa``)."""
 
 

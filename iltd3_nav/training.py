@@ -87,22 +87,19 @@ def make_env(world: str, run: RunConfig, seed: int):
                      randomization=training_randomization() if run.randomize else None)
 
 
-TEACHERS = ("planner", "dwa")
+TEACHERS = {"planner": "teacher", "dwa": "dwa-teacher"}
+"""``--teacher`` choices and the evaluation baseline each one is: the privileged planner configured to teach
+(``iltd3_nav.sim.expert.teaching_expert`` says why not the default expert), or DWA told where the discs will be
+(``iltd3_nav.sim.dwa.teaching_dwa`` says why)."""
 
 
 def make_teacher(name: str):
-    """The demonstrator and DAgger labeller: ``planner``, the privileged planner configured to teach
-    (``iltd3_nav.sim.expert.teaching_expert`` says why not the default expert), or ``dwa``, DWA told where the
-    discs will be (``iltd3_nav.sim.dwa.teaching_dwa`` says why)."""
-    if name == "planner":
-        from iltd3_nav.sim.expert import teaching_expert
+    """The demonstrator and DAgger labeller ``name`` (a key of ``TEACHERS``), an evaluation Controller."""
+    from iltd3_nav.evaluation import make_controller
 
-        return teaching_expert()
-    if name == "dwa":
-        from iltd3_nav.sim.dwa import teaching_dwa
-
-        return teaching_dwa()
-    raise ValueError(f"unknown teacher {name!r}: use one of {', '.join(TEACHERS)}")
+    if name not in TEACHERS:
+        raise ValueError(f"unknown teacher {name!r}: use one of {', '.join(TEACHERS)}")
+    return make_controller(TEACHERS[name])
 
 
 @dataclass

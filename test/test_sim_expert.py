@@ -70,6 +70,34 @@ def test_the_dwa_teacher_foresees_a_crossing_disc_that_hits_plain_dwa():
     assert static.outcome == "reached" and static.min_clearance > 0.15  # its 0.2 m margin, not DWA's 0.1 m
 
 
+def test_plain_dwa_drives_as_it_did_when_its_figures_were_measured():
+    # the README's and Table 2's DWA figures: the DWA teacher's code paths must leave plain DWA untouched
+    trajectories = run_episodes(DWAController(), "test", [0, 1, 2, 3], beams=360)
+    assert [t.outcome for t in trajectories] == ["reached", "collision", "collision", "reached"]
+    assert np.allclose([t.time_s for t in trajectories], [26.6, 33.8, 20.7, 33.4])
+    assert np.allclose([t.path_length for t in trajectories], [7.42, 11.06, 8.18, 12.06], atol=1e-6)
+
+
+def test_the_dwa_teacher_keeps_its_rules_in_a_world_without_discs():
+    # backed against a wall, no arc is admissible: the teacher takes the widest-gap arc whether or not the world
+    # has discs (here one patrols 7 m away), instead of plain DWA's stop-then-rotate
+    room = {"name": "wall", "bounds": [0, 0, 16, 8], "time_limit": 20.0, "boxes": [[4, 4, 1.5, 1.5, 0]],
+            "runs": [{"start": [0.3, 4, 2.5], "goal": [7, 4]}]}
+    far_disc = dict(room, moving=[{"radius": 0.25, "speed": 0.3, "waypoints": [[14.5, 1], [14.5, 7]]}])
+    actions = []
+    for world in (room, far_disc):
+        env = VecNavEnv(world_from_dict(world), 1, beams=360, autoreset=False)
+        obs, _ = env.reset()
+        teacher = teaching_dwa()
+        teacher.reset(env)
+        steps = []
+        for _ in range(40):
+            steps.append(teacher.act(obs, env))
+            obs, *_ = env.step(steps[-1])
+        actions.append(np.array(steps))
+    assert np.array_equal(*actions)
+
+
 def test_the_teachers_label_depends_on_the_state_alone():
     env = VecNavEnv("train-3", 4, beams=90, seed=1)
     obs, _ = env.reset(seed=1)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from iltd3_nav import training
 from iltd3_nav.agents.checkpoint import load_checkpoint
 from iltd3_nav.export import main as export_main
 from iltd3_nav.runtime import NavigationPolicy
@@ -75,12 +76,20 @@ def test_other_algorithms_train_and_export(tmp_path, algorithm):
     assert NavigationPolicy.load(model).metadata["algorithm"] == algorithm
 
 
-def test_the_teacher_flag_picks_who_labels_the_demonstrations(tmp_path):
+def test_the_teacher_flag_picks_who_labels_the_demonstrations(tmp_path, monkeypatch):
     assert make_teacher("planner").name == "teacher" and make_teacher("dwa").name == "dwa-teacher"
     with pytest.raises(ValueError, match="unknown teacher 'human'"):
         make_teacher("human")
+    labellers = []
+
+    def recording_teacher(name):
+        labellers.append(make_teacher(name))
+        return labellers[-1]
+
+    monkeypatch.setattr(training, "make_teacher", recording_teacher)
     run = tmp_path / "run"
     assert train_main(["--algo", "il", "--teacher", "dwa", "--out", str(run), *TOY]) == 0
+    assert len(labellers) == 2 * 3 and {t.name for t in labellers} == {"dwa-teacher"}  # 2 rounds x 3 worlds
     assert load_checkpoint(run / "checkpoint.pt")["run"]["teacher"] == "dwa"
     assert RunConfig.from_dict({"seed": 3}).teacher == "planner"  # runs from before the flag resume as they were
 

@@ -21,12 +21,13 @@ import math
 import numpy as np
 
 from iltd3_nav.perception import abstract_scan, sector_centers
+from iltd3_nav.sim.geometry import to_robot_frame
 from iltd3_nav.sim.planning import arc_rollouts, command_fan, within_window
 from iltd3_nav.sim.robot import ActionLimits
 
 
 class DWA:
-    """Batched DWA over envs: ``command(points, goal_xy, radius)`` with everything in the robot frame."""
+    """Batched DWA over envs: ``command(points, goal_xy, radius[, discs, disc_radii])``, all in the robot frame."""
 
     def __init__(self, limits: ActionLimits | None = None, *, horizon: float = 2.0, rollout_steps: int = 10,
                  margin: float = 0.1, heading: float = 1.0, clearance: float = 0.4, velocity: float = 1.0,
@@ -42,9 +43,8 @@ class DWA:
         self.weights = (heading, clearance, velocity, progress)
         # window=False: any command each step (a teacher's label is then a function of what it sees, not of its
         # own previous command, which a policy never observes)
-        self.max_change = np.array([0.4 * self.limits.v_max, 0.8 * self.limits.w_max]) * (dt / 0.1)
-        if not window:
-            self.max_change = np.array([np.inf, np.inf])
+        self.max_change = (np.array([0.4 * self.limits.v_max, 0.8 * self.limits.w_max]) * (dt / 0.1) if window
+                           else np.array([np.inf, np.inf]))
         self.horizon = horizon
         self.stuck_steps, self.recovery_steps = stuck_steps, recovery_steps
         self.heading_step = int(np.argmin(np.abs(self.times - heading_time)))
@@ -73,14 +73,15 @@ class DWA:
         admissible = (self.commands[None, :, 0] ** 2 <= 2.0 * self.brake * travelled) | ~hit.any(-1)
         admissible &= first_hit > 0
         clearance = np.where(first_hit > 0, np.min(np.where(hit, np.inf, gap), axis=-1), 0.0)
-        foresight = discs is not None  # (a world without discs passes M = 0: the same rules, no disc to avoid)
-        if foresight and discs.shape[2]:
-            disc_gap = (np.linalg.norm(xy[None, :, :, None, :] - discs[:, None], axis=-1)
-                        - disc_radii - radius[:, None, None, None]).min(axis=-1)  # (E, K, T), time-matched
+        foresight = discs is not None  # a world without discs passes M = 0: the same rules, no disc to avoid
+        if foresight:
+            disc_gap = np.full_like(gap, np.inf)
+            if discs.shape[2]:
+                ddx = xy[None, :, :, None, 0] - discs[:, None, ..., 0]  # (E, K, T, M), time-matched
+                ddy = xy[None, :, :, None, 1] - discs[:, None, ..., 1]
+                disc_gap = (np.sqrt(ddx * ddx + ddy * ddy) - disc_radii - radius[:, None, None, None]).min(axis=-1)
             admissible &= ~np.any(disc_gap < self.moving_margin, axis=-1)
             clearance = np.minimum(clearance, np.maximum(disc_gap.min(axis=-1), 0.0))
-        else:
-            disc_gap = np.full_like(gap, np.inf)
         end = self.rollouts[:, -1]  # (K, 3)
         to_goal = goal[:, None, :] - end[None, :, :2]
         # heading is judged a short way into the arc, so a slow turn along an obstacle beats standing still
@@ -118,14 +119,6 @@ class DWA:
         return chosen[:, 0].copy(), chosen[:, 1].copy()
 
 
-def to_robot_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """World points (E, ..., 2) in the frame of each env's pose (E, 3)."""
-    shape = (len(pose),) + (1,) * (points.ndim - 2)
-    dx, dy = points[..., 0] - pose[:, 0].reshape(shape), points[..., 1] - pose[:, 1].reshape(shape)
-    c, s = np.cos(pose[:, 2]).reshape(shape), np.sin(pose[:, 2]).reshape(shape)
-    return np.stack([c * dx + s * dy, -s * dx + c * dy], axis=-1)
-
-
 class DWAController:
     """DWA as an evaluation Controller: raw scans (through perception) and odometry in, normalised actions out.
 
@@ -152,9 +145,9 @@ class DWAController:
                                           sectors=self.bins, max_range=self.view_range)
         bearing = sector_centers(self.bins)
         points = np.stack([ranges * np.cos(bearing), ranges * np.sin(bearing)], axis=-1)
-        goal = to_robot_frame(env.goal, env.odom_pose)
+        goal = to_robot_frame(env.goal, env.odom_pose)  # as a robot knows its goal: through odometry
         discs = None
-        if self.foresight:
+        if self.foresight:  # relative to where the robot truly is, the frame its scan is taken in
             discs = to_robot_frame(env.predict_obstacles(self.dwa.times), env.pose)
         v, w = self.dwa.command(points, goal, env.radius, discs, env.obstacle_radii)
         return env.robot.limits.to_normalized(v, w)

@@ -22,6 +22,14 @@ _SPAN_EPS = 1e-9
 """Beams within this fraction of a beam spacing of a span's edge count as inside (tangent and endpoint hits)."""
 
 
+def to_robot_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """World points (E, ..., 2) in the frame of each env's pose (E, 3): x ahead, y to the left."""
+    shape = (len(pose),) + (1,) * (points.ndim - 2)
+    dx, dy = points[..., 0] - pose[:, 0].reshape(shape), points[..., 1] - pose[:, 1].reshape(shape)
+    c, s = np.cos(pose[:, 2]).reshape(shape), np.sin(pose[:, 2]).reshape(shape)
+    return np.stack([c * dx + s * dy, -s * dx + c * dy], axis=-1)
+
+
 def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
     """Distance from points (..., 2) to segments as (..., S).
 
