@@ -20,7 +20,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from iltd3_nav.sim.dwa import DWAController, teaching_dwa
 from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
+from iltd3_nav.sim.expert import ExpertController, teaching_expert
 from iltd3_nav.sim.world import World, WorldError, load_world
 
 
@@ -104,32 +106,19 @@ class PolicyController:
         return actions
 
 
-BASELINES = ("dwa", "expert", "teacher", "dwa-teacher")
-"""Built-in controllers: classical DWA, the privileged expert, it configured to teach (the planner teacher), and
-DWA told where the discs will be (the DWA teacher, ``iltd3 train --teacher dwa``)."""
+BASELINES = {"dwa": DWAController, "expert": ExpertController, "teacher": teaching_expert,
+             "dwa-teacher": teaching_dwa}
+"""Built-in controllers by name: classical DWA, the privileged expert, it configured to teach (the planner
+teacher), and DWA told where the discs will be (the DWA teacher, ``iltd3 train --teacher dwa``)."""
 
 
 def make_controller(baseline: str | None = None, model: str | Path | None = None) -> Controller:
     """The controller a CLI asked for: an exported model file, or one of ``BASELINES``."""
     if model is not None:
         return PolicyController(model)
-    if baseline == "expert":
-        from iltd3_nav.sim.expert import ExpertController
-
-        return ExpertController()
-    if baseline == "teacher":
-        from iltd3_nav.sim.expert import teaching_expert
-
-        return teaching_expert()
-    if baseline == "dwa":
-        from iltd3_nav.sim.dwa import DWAController
-
-        return DWAController()
-    if baseline == "dwa-teacher":
-        from iltd3_nav.sim.dwa import teaching_dwa
-
-        return teaching_dwa()
-    raise EvaluationError(f"unknown baseline {baseline!r}: use one of {', '.join(BASELINES)}, or --model PATH")
+    if baseline not in BASELINES:
+        raise EvaluationError(f"unknown baseline {baseline!r}: use one of {', '.join(BASELINES)}, or --model PATH")
+    return BASELINES[baseline]()
 
 
 def run_episodes(controller: Controller, world: World | str, runs: list[int], *, beams: int = 1800,

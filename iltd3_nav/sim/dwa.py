@@ -56,15 +56,19 @@ class DWA:
         self._recovering = np.zeros(num_envs, dtype=np.int64)
         self._turn = np.ones(num_envs)
 
+    def _squared_distances(self, others: np.ndarray) -> np.ndarray:
+        """Squared distances (E, K, T, N) from every rollout step to points ``others`` (E, 1 or T, N, 2), per
+        coordinate: a numpy reduction over a length-2 axis is several times slower."""
+        xy = self.rollouts[None, :, :, None, :2]  # (1, K, T, 1, 2)
+        dx = xy[..., 0] - others[:, None, ..., 0]
+        dy = xy[..., 1] - others[:, None, ..., 1]
+        return dx * dx + dy * dy
+
     def command(self, points: np.ndarray, goal: np.ndarray, radius: np.ndarray, discs: np.ndarray | None = None,
                 disc_radii: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(v, w) per env from obstacle points (E, P, 2), goal (E, 2) and robot radius (E,), robot frame; with
         foresight also the discs' centres (E, T, M, 2) at ``self.times`` (robot frame) and radii (M,)."""
-        xy = self.rollouts[..., :2]  # (K, T, 2)
-        # per coordinate: a numpy reduction over a length-2 axis is several times slower
-        dx = xy[None, :, :, None, 0] - points[:, None, None, :, 0]  # (E, K, T, P)
-        dy = xy[None, :, :, None, 1] - points[:, None, None, :, 1]
-        gap = np.sqrt(np.min(dx * dx + dy * dy, axis=-1)) - radius[:, None, None]  # (E, K, T)
+        gap = np.sqrt(self._squared_distances(points[:, None]).min(axis=-1)) - radius[:, None, None]  # (E, K, T)
         hit = gap < self.margin
         first_hit = np.where(hit.any(-1), hit.argmax(-1), len(self.times))
         # distance travelled before the first contact (the rollout's end if none)
@@ -76,10 +80,9 @@ class DWA:
         foresight = discs is not None  # a world without discs passes M = 0: the same rules, no disc to avoid
         if foresight:
             disc_gap = np.full_like(gap, np.inf)
-            if discs.shape[2]:
-                ddx = xy[None, :, :, None, 0] - discs[:, None, ..., 0]  # (E, K, T, M), time-matched
-                ddy = xy[None, :, :, None, 1] - discs[:, None, ..., 1]
-                disc_gap = (np.sqrt(ddx * ddx + ddy * ddy) - disc_radii - radius[:, None, None, None]).min(axis=-1)
+            if discs.shape[2]:  # time-matched: each rollout step against where the discs will be then
+                disc_gap = (np.sqrt(self._squared_distances(discs)) - disc_radii
+                            - radius[:, None, None, None]).min(axis=-1)
             admissible &= ~np.any(disc_gap < self.moving_margin, axis=-1)
             clearance = np.minimum(clearance, np.maximum(disc_gap.min(axis=-1), 0.0))
         end = self.rollouts[:, -1]  # (K, 3)
