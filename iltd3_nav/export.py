@@ -2,8 +2,9 @@
 
 The file is ``torch.jit.save`` of a scripted ``StreamingPolicy`` with ``metadata.json`` inside it (format version,
 algorithm, observation spec, history H, control period, action limits, yaw convention, training worlds, git
-revision, network sizes). ``iltd3_nav.runtime.NavigationPolicy`` reads it back. For IL-TD3 the file holds both
-actors (IL first, TD3-LSTM second) and the critic Q1 that picks between them.
+revision, network sizes, and for an exported run the settings it was trained with).
+``iltd3_nav.runtime.NavigationPolicy`` reads it back. For IL-TD3 the file holds both actors (IL first, TD3-LSTM
+second) and the critic Q1 that picks between them.
 """
 
 from __future__ import annotations
@@ -141,7 +142,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
         observation=ObservationSpec.from_dict(env["observation"]),
         action_limits=ActionLimits.from_dict(env["action_limits"]),
         control_period=env["control_period"], train_worlds=env["train_worlds"],
-        extra={"training": ckpt.get("progress", {}), "seed": ckpt.get("seed")},
+        extra={"training": ckpt.get("progress", {}), "seed": ckpt.get("seed"),
+               "run_config": ckpt.get("run", {}), "agent_config": ckpt.get("agent_config", {})},
     )
 
 

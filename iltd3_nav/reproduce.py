@@ -1,10 +1,10 @@
 """``iltd3 reproduce``: the paper's Table 2 and Figure 1 from one command.
 
 Trains every algorithm for every seed (run folders under ``--runs``; a folder that already holds a finished run
-is reused, an unfinished one is resumed), exports each run, evaluates it on the test world's fixed runs, evaluates
-the DWA, expert and both teachers' baselines on the same runs, and writes to ``--out``:
-``table2.md`` / ``table2.json`` (mean and spread over seeds, which the paper does not give, plus every
-per-seed figure), ``reward_curves.png`` (training reward per episode, like the paper's Figure 1) and
+is reused, an unfinished one is resumed, one trained with other settings is refused), exports each run, evaluates
+it on the test world's fixed runs, evaluates the DWA, expert and both teachers' baselines on the same runs, and
+writes to ``--out``: ``table2.md`` / ``table2.json`` (mean and spread over seeds, which the paper does not give,
+plus every per-seed figure), ``reward_curves.png`` (training reward per episode, like the paper's Figure 1) and
 ``trajectories_<method>.png`` (the first seed's test runs). Flags scale episodes and seeds down to fit a budget;
 the JSON records the exact settings and the wall-clock.
 """
@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from iltd3_nav.agents.checkpoint import CHECKPOINT_NAME
+from iltd3_nav.agents.checkpoint import CHECKPOINT_NAME, load_checkpoint
 from iltd3_nav.agents.config import ALGORITHMS, AgentConfig
 from iltd3_nav.export import export_checkpoint, git_revision
 from iltd3_nav.training import TEACHERS, RunConfig, Trainer
@@ -37,15 +37,34 @@ LABELS = {"il": "IL", "ddpg": "DDPG", "td3": "TD3", "td3-lstm": "TD3-LSTM", "il-
 METRICS = ("success_rate", "avg_time_s", "avg_reward", "collisions", "timeouts")
 
 
+RESUMABLE = ("episodes", "max_minutes", "checkpoint_every")
+"""Run settings a resumed run may change (it trains on, under another cap); any other difference means the run
+folder holds a different experiment."""
+
+
+def check_reusable(checkpoint: Path, run: RunConfig, agent: AgentConfig) -> None:
+    """Raise ValueError naming every setting in which the run at ``checkpoint`` differs from the one asked for,
+    so a table never reports a run trained by other settings (another teacher, loss or budget)."""
+    stored = load_checkpoint(checkpoint)
+    had = {**RunConfig.from_dict(stored["run"]).to_dict(), **AgentConfig.from_dict(stored["agent_config"]).to_dict()}
+    wanted = {**run.to_dict(), **agent.to_dict()}
+    differ = [f"{key} {had[key]!r} (asked: {wanted[key]!r})" for key in wanted
+              if key not in RESUMABLE and had[key] != wanted[key]]
+    if differ:
+        raise ValueError(f"{checkpoint} was trained with other settings: {'; '.join(differ)}. Pass another --runs "
+                         "folder (or delete this run) to train with these")
+
+
 def train_run(algorithm: str, seed: int, run_dir: Path, run: RunConfig, agent: AgentConfig, progress: bool) -> Path:
     """Train (or finish, or reuse) one run with ``agent``'s hyper-parameters for ``algorithm``; export it next to
-    its checkpoint as model.pt."""
+    its checkpoint as model.pt. A run folder trained with other settings is refused (``check_reusable``)."""
+    config = RunConfig.from_dict({**run.to_dict(), "algorithm": algorithm, "seed": seed})
+    agent = AgentConfig.from_dict({**agent.to_dict(), "algorithm": algorithm})
     if (run_dir / CHECKPOINT_NAME).is_file():
+        check_reusable(run_dir / CHECKPOINT_NAME, config, agent)
         trainer = Trainer.resume(run_dir, episodes=run.episodes, progress=progress, tensorboard=False)
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
-        config = RunConfig.from_dict({**run.to_dict(), "algorithm": algorithm, "seed": seed})
-        agent = AgentConfig.from_dict({**agent.to_dict(), "algorithm": algorithm})
         trainer = Trainer(config, agent, run_dir, progress=progress, tensorboard=False)
     finished = trainer.counters["il_done"] if algorithm == "il" else trainer.counters["episodes"] >= run.episodes
     if not finished:

@@ -52,6 +52,9 @@ def test_il_td3_trains_switches_worlds_resumes_and_exports(tmp_path):
     policy = NavigationPolicy.load(model)
     assert policy.metadata["algorithm"] == "il-td3" and policy.metadata["history"] == 3
     assert policy.metadata["train_worlds"] == ["train-1", "train-2", "train-3"]
+    # what it was trained with, so a file on a robot says which recipe made it
+    assert policy.metadata["run_config"]["teacher"] == "planner" and policy.metadata["run_config"]["episodes"] == 5
+    assert policy.metadata["agent_config"]["bc_mode_width"] == 0.0
     policy.decide(np.zeros(38, np.float32), 0.0)
     assert policy.last_q.shape == (2,)
 
@@ -192,7 +195,7 @@ def test_user_mistakes_get_messages_not_tracebacks(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_path):
+def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_path, capsys):
     from iltd3_nav.agents.checkpoint import load_checkpoint
     from iltd3_nav.reproduce import main as reproduce_main
 
@@ -220,3 +223,8 @@ def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_
     before = (tmp_path / "runs" / "td3-s0" / "episodes.csv").read_text()
     assert reproduce_main(argv) == 0
     assert (tmp_path / "runs" / "td3-s0" / "episodes.csv").read_text() == before
+    # ... but refuses runs trained with other settings rather than report them as these.
+    assert reproduce_main([*argv[:-2], "--teacher", "planner"]) == 1
+    err = capsys.readouterr().err
+    assert "il-s0/checkpoint.pt was trained with other settings: teacher 'dwa' (asked: 'planner')" in err
+    assert "bc_mode_width" not in err
