@@ -28,3 +28,22 @@ def test_episode_png_and_gif(tmp_path, capsys):
 def test_bad_runs_are_reported(capsys):
     assert render.main(["--world", "test", "--controller", "dwa", "--runs", "70"]) == 2
     assert "run indices" in capsys.readouterr().err
+
+
+def test_no_moving_and_failures_draw_the_static_map_and_only_the_runs_that_failed(tmp_path, capsys, monkeypatch):
+    world = tmp_path / "room.yaml"
+    # run 0 is a short hop; run 1 is too far for the 4 s limit, so it times out
+    world.write_text(yaml.safe_dump({**ROOM, "time_limit": 4.0, "runs": [{"start": [1, 1, 0], "goal": [1.6, 1]},
+                                                                          {"start": [1, 1, 0], "goal": [4, 4]}]}))
+    drawn = []
+    monkeypatch.setattr(render, "save_png", lambda world, trajectories, path, **_: drawn.append(
+        (world, trajectories)) or path)
+    argv = ["--world", str(world), "--controller", "dwa-teacher", "--runs", "0-1", "--beams", "90"]
+    assert render.main([*argv, "--no-moving", "--failures"]) == 0
+    out = capsys.readouterr().out
+    assert "run 0: reached" in out and "run 1: timeout" in out, "every run is listed"
+    (static, trajectories), = drawn
+    assert static.moving == () and [t.run for t in trajectories] == [1]
+    assert trajectories[0].obstacles.shape[1] == 0, "driven without the disc"
+    assert render.main(argv) == 0
+    assert len(drawn[1][0].moving) == 1 and [t.run for t in drawn[1][1]] == [0, 1]

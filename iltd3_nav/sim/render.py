@@ -1,7 +1,8 @@
 """Pictures of worlds and episodes: static map, moving obstacles' tracks, robot path and goal (PNG, optional GIF).
 
-``iltd3 render --world test`` draws a world with its fixed runs; ``--controller expert|dwa`` or ``--model PATH``
-also drives runs and draws what happened.
+``iltd3 render --world test`` draws a world with its fixed runs; ``--controller NAME`` (a built-in baseline) or
+``--model PATH`` also drives runs and draws what happened; ``--no-moving`` and ``--failures`` show where a
+controller fails on the static map alone (what ``iltd3 evaluate --no-moving`` counts).
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -104,37 +106,44 @@ def save_gif(world: World, trajectory, path: Path, *, every: int = 5, robot_radi
 
 
 def main(argv: list[str]) -> int:
+    from iltd3_nav.evaluation import BASELINES, EvaluationError, make_controller, run_episodes
+
     parser = argparse.ArgumentParser(prog="iltd3 render", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--world", default="test", help="world name or YAML path (default: test)")
     who = parser.add_mutually_exclusive_group()
-    who.add_argument("--controller", choices=("expert", "dwa"), help="drive runs with a built-in controller")
+    who.add_argument("--controller", choices=BASELINES, help="drive runs with a built-in controller")
     who.add_argument("--model", type=Path, help="drive runs with an exported policy file")
     parser.add_argument("--runs", default="0", help="run indices to drive, e.g. '0,3,7' or '0-9' (default: 0)")
+    parser.add_argument("--no-moving", action="store_true",
+                        help="remove the world's moving obstacles (same runs), as `iltd3 evaluate --no-moving`")
+    parser.add_argument("--failures", action="store_true",
+                        help="draw only the runs that did not reach their goal (all are still listed)")
     parser.add_argument("--beams", type=int, default=1800, help="lidar beams (default: 1800)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     parser.add_argument("-o", "--output", type=Path, default=Path("out/render.png"),
                         help="PNG to write (default: out/render.png)")
-    parser.add_argument("--gif", type=Path, help="also animate the first driven run into this GIF")
+    parser.add_argument("--gif", type=Path, help="also animate the first drawn run into this GIF")
     args = parser.parse_args(argv)
     try:
         world = load_world(args.world)
+        if args.no_moving:
+            world = replace(world, moving=())
         if args.controller is None and args.model is None:
             print(save_png(world, [], args.output, runs=True))
             return 0
-        from iltd3_nav.evaluation import EvaluationError, make_controller, run_episodes
-
         indices = _parse_runs(args.runs, len(world.runs))
         controller = make_controller(baseline=args.controller, model=args.model)
         trajectories = run_episodes(controller, world, indices, beams=args.beams, seed=args.seed)
     except (WorldError, ValueError, EvaluationError) as exc:
         print(f"iltd3 render: {exc}", file=sys.stderr)
         return 2
-    print(save_png(world, trajectories, args.output))
+    drawn = [t for t in trajectories if t.outcome != "reached"] if args.failures else trajectories
+    print(save_png(world, drawn, args.output))
     for t, i in zip(trajectories, indices, strict=True):
         print(f"run {i}: {t.outcome} after {t.time_s:.1f} s, reward {t.reward:.1f}")
-    if args.gif:
-        print(save_gif(world, trajectories[0], args.gif))
+    if args.gif and drawn:
+        print(save_gif(world, drawn[0], args.gif))
     return 0
 
 
