@@ -5,7 +5,7 @@ A ``Controller`` sees a ``VecNavEnv`` batch: ``reset(env)`` before the episodes 
 through ``PolicyController``, the raw scans and odometry exactly as on a robot); the expert reads the env's
 ground truth; DWA reads the raw scans and odometry.
 
-``iltd3 evaluate --model models/iltd3.pt`` (or ``--baseline expert|teacher|dwa|dwa-teacher``) runs the test
+``iltd3 evaluate --model models/iltd3.pt`` (or ``--baseline NAME``, one of ``BASELINES``) runs the test
 world's 50 fixed runs.
 """
 
@@ -15,11 +15,13 @@ import argparse
 import json
 import sys
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from iltd3_nav.recovery import RotateRecovery
 from iltd3_nav.sim.dwa import DWAController, teaching_dwa
 from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
 from iltd3_nav.sim.expert import ExpertController, teaching_expert
@@ -106,10 +108,31 @@ class PolicyController:
         return actions
 
 
+class RuleController:
+    """``inner`` with the rotate recovery a ``--recovery`` policy carries (``iltd3_nav.recovery``) on its commands."""
+
+    def __init__(self, inner: Controller, name: str) -> None:
+        self.inner, self.name = inner, name
+
+    def reset(self, env: VecNavEnv) -> None:
+        self.inner.reset(env)
+        self.rule = RotateRecovery(env.num_envs, limits=env.robot.limits, spec=env.spec)
+
+    def act(self, obs: np.ndarray, env: VecNavEnv) -> np.ndarray:
+        return self.rule(np.asarray(self.inner.act(obs, env), dtype=np.float32), obs, env.elapsed)[0]
+
+
+def teaching_dwa_with_rule() -> RuleController:
+    """What an ``iltd3 train --teacher dwa --recovery`` clone imitates: the teacher's labels, the policy's rule."""
+    return RuleController(teaching_dwa(recovery=False), "dwa-teacher-rule")
+
+
 BASELINES = {"dwa": DWAController, "expert": ExpertController, "teacher": teaching_expert,
-             "dwa-teacher": teaching_dwa}
+             "dwa-teacher": teaching_dwa, "dwa-teacher-bare": partial(teaching_dwa, recovery=False),
+             "dwa-teacher-rule": teaching_dwa_with_rule}
 """Built-in controllers by name: classical DWA, the privileged expert, it configured to teach (the planner
-teacher), and DWA told where the discs will be (the DWA teacher, ``iltd3 train --teacher dwa``)."""
+teacher), DWA told where the discs will be (the DWA teacher, ``iltd3 train --teacher dwa``), that teacher without
+its rotate recovery (what it labels with ``--recovery``), and with the policy's rule in its place."""
 
 
 def make_controller(baseline: str | None = None, model: str | Path | None = None) -> Controller:
@@ -201,7 +224,8 @@ def main(argv: list[str]) -> int:
     who.add_argument("--model", type=Path, help="exported policy file (iltd3 export), e.g. models/iltd3.pt")
     who.add_argument("--baseline", choices=BASELINES,
                      help="built-in controller instead of a model (teacher: the planner that labels IL data by "
-                          "default; dwa-teacher: the one `iltd3 train --teacher dwa` uses)")
+                          "default; dwa-teacher: the one `iltd3 train --teacher dwa` uses; -bare: without its "
+                          "rotate recovery, as it labels with --recovery; -rule: that plus the policy's rule)")
     parser.add_argument("--world", default="test", help="world name or YAML path (default: test)")
     parser.add_argument("--episodes", type=int, default=50, help="episodes; fixed runs in order (default: 50)")
     parser.add_argument("--beams", type=int, default=1800, help="lidar beams over 360 deg (default: 1800)")

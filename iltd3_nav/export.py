@@ -21,9 +21,11 @@ import torch
 
 from iltd3_nav.models import Actor, Critic, NetworkConfig, StreamingPolicy
 from iltd3_nav.perception import ObservationSpec
+from iltd3_nav.recovery import RecoveryConfig
 from iltd3_nav.sim.robot import ActionLimits
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+"""3 added ``recovery`` (the rotate-recovery rule a policy carries, or null); 2 files load as having none."""
 METADATA_FILE = "metadata.json"
 YAW_CONVENTION = "REP 103: x forward, y left, yaw counter-clockwise from +x (rad); goal angle in the robot frame"
 CONTROL_PERIOD = 0.1
@@ -59,11 +61,13 @@ def export_policy(
     action_limits: ActionLimits | None = None,
     control_period: float = CONTROL_PERIOD,
     train_worlds: list[str] | None = None,
+    recovery: RecoveryConfig | None = None,
     extra: dict | None = None,
 ) -> Path:
     """Script the decision step of ``actors`` (+ selecting ``critic``) and write it with its metadata.
 
     ``network`` is the recurrent networks' config (it sets H and the LSTM width); feed-forward actors ignore it.
+    ``recovery``: the rule the runtime applies after each decision (``iltd3_nav.recovery``), if it was trained with one.
     """
     observation = observation or ObservationSpec()
     action_limits = action_limits or ActionLimits()
@@ -93,6 +97,7 @@ def export_policy(
         "action_limits": action_limits.to_dict(),
         "yaw_convention": YAW_CONVENTION,
         "train_worlds": list(train_worlds or []),
+        "recovery": None if recovery is None else recovery.to_dict(),
         "git_revision": git_revision(),
         "exported_at": datetime.now(UTC).isoformat(timespec="seconds"),
         **(extra or {}),
@@ -105,7 +110,8 @@ def export_policy(
     return path
 
 
-def export_random_policy(path: str | Path, *, algorithm: str = "il-td3", history: int = 4, seed: int = 0) -> Path:
+def export_random_policy(path: str | Path, *, algorithm: str = "il-td3", history: int = 4, seed: int = 0,
+                         recovery: RecoveryConfig | None = None) -> Path:
     """A real exported model of ``algorithm``'s architecture with untrained weights (for other parts' tests)."""
     from iltd3_nav.agents.config import network_configs
 
@@ -115,7 +121,7 @@ def export_random_policy(path: str | Path, *, algorithm: str = "il-td3", history
     critic = Critic(configs["critic"]) if algorithm == "il-td3" else None
     main_net = configs["actor"] if "actor" in configs else configs["il_actor"]
     return export_policy(path, algorithm=algorithm, actors=actors, critic=critic, network=main_net,
-                         extra={"untrained": True, "seed": seed})
+                         recovery=recovery, extra={"untrained": True, "seed": seed})
 
 
 def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
@@ -142,6 +148,7 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
         observation=ObservationSpec.from_dict(env["observation"]),
         action_limits=ActionLimits.from_dict(env["action_limits"]),
         control_period=env["control_period"], train_worlds=env["train_worlds"],
+        recovery=RecoveryConfig.from_dict(env["recovery"]) if env.get("recovery") else None,
         extra={"training": ckpt.get("progress", {}), "seed": ckpt.get("seed"),
                "run_config": ckpt.get("run", {}), "agent_config": ckpt.get("agent_config", {})},
     )

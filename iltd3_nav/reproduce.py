@@ -33,7 +33,11 @@ from iltd3_nav.training import TEACHERS, RunConfig, Trainer
 LABELS = {"il": "IL", "ddpg": "DDPG", "td3": "TD3", "td3-lstm": "TD3-LSTM", "il-td3": "IL-TD3",
           "dwa": "DWA (classical)", "expert": "Expert (privileged)",
           "teacher": "Planner teacher (privileged, labels IL by default)",
-          "dwa-teacher": "DWA teacher (foresees the discs, labels IL with --teacher dwa)"}
+          "dwa-teacher": "DWA teacher (foresees the discs, labels IL with --teacher dwa)",
+          "dwa-teacher-bare": "DWA teacher without its recovery (labels IL with --teacher dwa --recovery)",
+          "dwa-teacher-rule": "DWA teacher without its recovery, plus the policy's rule"}
+TABLE_BASELINES = ("dwa", "expert", "teacher", "dwa-teacher")
+"""The baselines Table 2 shows by default (``--baselines`` picks among all of ``evaluation.BASELINES``)."""
 METRICS = ("success_rate", "avg_time_s", "avg_reward", "collisions", "timeouts")
 
 
@@ -176,7 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="wall-clock cap per training run (0: none); a capped run is resumed next time")
     parser.add_argument("--eval-episodes", type=int, default=50, help="test runs per evaluation")
     parser.add_argument("--beams", type=int, default=1800, help="evaluation lidar beams")
-    parser.add_argument("--baselines", nargs="*", choices=BASELINES, default=list(BASELINES))
+    parser.add_argument("--baselines", nargs="*", choices=BASELINES, default=list(TABLE_BASELINES))
     parser.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="run folders")
     parser.add_argument("--out", type=Path, default=Path("results"), help="where the tables and figures go")
     parser.add_argument("--no-progress", dest="progress", action="store_false")

@@ -34,10 +34,11 @@ from iltd3_nav.perception import (
     goal_features,
     normalize_observation,
 )
+from iltd3_nav.recovery import RecoveryConfig, RotateRecovery
 from iltd3_nav.sim.robot import ActionLimits
 
-FORMAT_VERSIONS = (2,)
-"""Exported-model format versions this runtime can run."""
+FORMAT_VERSIONS = (2, 3)
+"""Exported-model format versions this runtime can run (3 added the optional ``recovery``)."""
 METADATA_FILE = "metadata.json"
 BOUNDARY_TOLERANCE = 0.1
 """A scan up to this fraction of a period early still opens the next step (stamps jitter)."""
@@ -302,6 +303,12 @@ class NavigationPolicy:
         self.history = int(metadata["history"])
         self.last_q: np.ndarray = np.empty(0)
         """Q values of the proposals at the last decision (IL-TD3: [IL, TD3-LSTM]); empty without a critic."""
+        recovery = metadata.get("recovery")
+        self.recovery = (RotateRecovery(1, RecoveryConfig.from_dict(recovery), self.limits, self.spec)
+                         if recovery else None)
+        """The rotate-recovery rule the model was trained with, applied after every decision (None: none)."""
+        self.recovering = False
+        """Whether the rule chose the last action (turning in place) rather than the networks."""
         self.reset()
 
     @classmethod
@@ -327,6 +334,9 @@ class NavigationPolicy:
         self._opened_at = 0.0
         self._last_obs: np.ndarray | None = None
         self.last_q = np.empty(0)
+        self.recovering = False
+        if self.recovery is not None:
+            self.recovery.reset()
 
     def _crossed(self, stamp: float) -> int:
         """How many period boundaries ``stamp`` crosses (0: still inside the open step); restarts if needed."""
@@ -354,6 +364,9 @@ class NavigationPolicy:
             self._committed = state
         self._last_obs = x
         self.last_q = q
+        if self.recovery is not None:
+            executed, chosen = self.recovery(action[None], x[None], stamp)
+            action, self.recovering = executed[0], bool(chosen[0])
         return action
 
     def act(

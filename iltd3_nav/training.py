@@ -57,6 +57,9 @@ class RunConfig:
     """Rounds in which the clone drives and the expert labels (0: plain behaviour cloning)."""
     teacher: str = "planner"
     """Who labels the demonstrations and DAgger rounds: one of ``TEACHERS`` (see ``make_teacher``)."""
+    recovery: bool = False
+    """The policy carries ``iltd3_nav.recovery.RotateRecovery`` (in training, DAgger and the exported file); the
+    teacher labels without a recovery of its own and the pairs the rule acted in are not cloned."""
     bags: tuple[str, ...] = ()
     """Recorded demonstrations (rosbag2 MCAP/sqlite3, ROS 1, or an ``iltd3 dataset`` .npz): IL clones these
     instead of the simulator's expert, with no DAgger rounds (nobody can label the clone's own states)."""
@@ -93,13 +96,22 @@ TEACHERS = {"planner": "teacher", "dwa": "dwa-teacher"}
 (``iltd3_nav.sim.dwa.teaching_dwa`` says why)."""
 
 
-def make_teacher(name: str):
-    """The demonstrator and DAgger labeller ``name`` (a key of ``TEACHERS``), an evaluation Controller."""
+def make_teacher(name: str, recovery: bool = True):
+    """The demonstrator and DAgger labeller ``name`` (a key of ``TEACHERS``), an evaluation Controller;
+    ``recovery=False`` for a policy that carries its own (the DWA teacher's then is off; the planner has none)."""
     from iltd3_nav.evaluation import make_controller
+    from iltd3_nav.sim.dwa import teaching_dwa
 
     if name not in TEACHERS:
         raise ValueError(f"unknown teacher {name!r}: use one of {', '.join(TEACHERS)}")
-    return make_controller(TEACHERS[name])
+    return teaching_dwa(recovery=False) if name == "dwa" and not recovery else make_controller(TEACHERS[name])
+
+
+def make_recovery(run: RunConfig):
+    """The rule the policy carries (``RunConfig.recovery``) for the run's envs, or None."""
+    from iltd3_nav.recovery import RotateRecovery
+
+    return RotateRecovery(run.num_envs) if run.recovery else None
 
 
 @dataclass
@@ -145,10 +157,12 @@ class Logger:
 
 def env_metadata(run: RunConfig) -> dict:
     from iltd3_nav.perception import ObservationSpec
+    from iltd3_nav.recovery import RecoveryConfig
     from iltd3_nav.sim.robot import ActionLimits
 
     return {"observation": ObservationSpec().to_dict(), "action_limits": ActionLimits().to_dict(),
-            "control_period": CONTROL_PERIOD, "train_worlds": list(run.worlds), "randomized": run.randomize}
+            "control_period": CONTROL_PERIOD, "train_worlds": list(run.worlds), "randomized": run.randomize,
+            "recovery": RecoveryConfig().to_dict() if run.recovery else None}
 
 
 def bag_demonstrations(bags: tuple[str, ...], history: int,
@@ -175,8 +189,10 @@ def bag_demonstrations(bags: tuple[str, ...], history: int,
 def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> tuple[Actor, list[Demonstrations]]:
     """Clone the demonstrations. From ``run.bags`` when given; else on every training world: round 0 the teacher
     drives (with DART noise), then ``dagger_rounds`` rounds in which the clone drives and the teacher labels;
-    each round refits on all data. Returns the clone and the simulator demonstrations (none from bags).
-    Writes bc.csv (epoch losses per round) and demonstrations.json (pairs, teacher/clone outcomes per round)."""
+    each round refits on all data. With ``run.recovery`` the rule rides along with every driver and the pairs it
+    acted in are not cloned (every recorded pair of bags is). Returns the clone and the simulator demonstrations
+    (none from bags). Writes bc.csv (epoch losses per round) and demonstrations.json (pairs, teacher/clone
+    outcomes per round)."""
     rounds, losses = [], []
     recorded: list[Demonstrations] = []
     actor: Actor | None = None
@@ -195,17 +211,20 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
         for k, world in enumerate(run.worlds):
             seed = run.seed * 1000 + 100 * round_ + k
             demos = collect_demonstrations(
-                make_teacher(run.teacher), make_env(world, run, seed=seed), max(1, run.demo_steps // len(run.worlds)),
+                make_teacher(run.teacher, recovery=not run.recovery), make_env(world, run, seed=seed),
+                max(1, run.demo_steps // len(run.worlds)),
                 driver=None if actor is None else actor_driver(actor, run.num_envs),
-                execute_noise=run.execute_noise if actor is None else 0.0, seed=seed, progress=progress)
+                execute_noise=run.execute_noise if actor is None else 0.0, seed=seed, progress=progress,
+                recovery=make_recovery(run))
             recorded.append(demos)
-            windows.append(demos.windows(network.history))
+            keep = demos.cloned()
+            windows.append(tuple(part[keep] for part in demos.windows(network.history)))
             outcomes += demos.outcomes
         seq, valid = (np.concatenate(part) for part in zip(*windows, strict=True))
-        actor, round_losses = fit(seq, valid, np.concatenate([d.labels() for d in recorded]))
+        actor, round_losses = fit(seq, valid, np.concatenate([d.labels()[d.cloned()] for d in recorded]))
         losses += [(round_, epoch, loss) for epoch, loss in enumerate(round_losses)]
         rounds.append({"round": round_, "driver": "teacher" if round_ == 0 else "clone",
-                       "pairs": len(seq),
+                       "pairs": len(seq), "recovery_pairs": int(sum((~d.cloned()).sum() for d in recorded)),
                        "outcomes": {o: outcomes.count(o) for o in sorted(set(outcomes))}})
     with (out / "bc.csv").open("w", newline="") as f:
         writer = csv.writer(f)
@@ -301,11 +320,12 @@ class Trainer:
 
     def _warm_start(self, demonstrations: list[Demonstrations]) -> None:
         """IL-TD3's warm start: clone the TD3-LSTM actor on the demonstrations' windows, fill the buffer."""
+        keep = [d.cloned() for d in demonstrations]
         windows = [d.windows(self.agent.window) for d in demonstrations]
-        actor, losses = train_bc(np.concatenate([w[0] for w in windows]),
-                                 np.concatenate([d.labels() for d in demonstrations]), self.agent,
-                                 seed=self.run.seed, progress=self.progress, network=self.nets["actor"],
-                                 valid=np.concatenate([w[1] for w in windows]))
+        actor, losses = train_bc(np.concatenate([w[0][k] for w, k in zip(windows, keep, strict=True)]),
+                                 np.concatenate([d.labels()[k] for d, k in zip(demonstrations, keep, strict=True)]),
+                                 self.agent, seed=self.run.seed, progress=self.progress, network=self.nets["actor"],
+                                 valid=np.concatenate([w[1][k] for w, k in zip(windows, keep, strict=True)]))
         self.learner.warm_start(actor)
         for demos in demonstrations:
             demos.fill(self.buffer)
@@ -336,6 +356,7 @@ class Trainer:
                 obs, _ = env.reset(seed=run.seed * 1000 + block)
                 window = HistoryWindow(run.num_envs, agent.window, obs.shape[1])
                 window.push(obs, np.ones(run.num_envs, bool))
+                recovery = make_recovery(run)
                 step = np.zeros(run.num_envs, np.int64)
                 il_steps = np.zeros(run.num_envs)
                 while (self.counters["episodes"] // run.switch_every == block
@@ -346,6 +367,8 @@ class Trainer:
                                                                                 self.il_actor is not None)
                     else:
                         action, use_il = learner.explore(seq, valid, self.rng)
+                    if recovery is not None:  # the policy's rule acts in training as on the robot
+                        action, _ = recovery(action, obs, env.elapsed)
                     next_obs, reward, terminated, truncated, info = env.step(action)
                     done = terminated | truncated
                     final = next_obs.copy()
@@ -369,6 +392,8 @@ class Trainer:
                         bar.update(1)
                     step = np.where(done, 0, step + 1)
                     il_steps[done] = 0
+                    if recovery is not None:
+                        recovery.reset(done)
                     obs = next_obs
                     window.push(obs, done)
                     if self.counters["env_steps"] >= agent.learning_starts and len(buffer) >= agent.batch_size:
@@ -422,6 +447,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="il / il-td3: who labels the demonstrations and DAgger rounds: planner (privileged "
                              "map and discs; turns by a global cost field) or dwa (DWA on the scan, told where "
                              "the discs will be)")
+    parser.add_argument("--recovery", action="store_true",
+                        help="the policy carries a rotate-in-place recovery (iltd3_nav/recovery.py) in training "
+                             "and in the exported file; the teacher labels without its own, and the pairs the "
+                             "rule acted in are not cloned")
     parser.add_argument("--bags", nargs="+", default=[], metavar="BAG",
                         help="IL from recorded demonstrations (bag folders/files or an `iltd3 dataset` .npz) "
                              "instead of the simulator's expert; see `iltd3 dataset --help`")
@@ -493,8 +522,9 @@ def main(argv: list[str]) -> int:
                             beams=args.beams, randomize=args.randomize, worlds=worlds,
                             switch_every=args.switch_every,
                             demo_steps=args.demo_steps, execute_noise=args.execute_noise,
-                            dagger_rounds=args.dagger_rounds, teacher=args.teacher, bags=tuple(map(str, args.bags)),
-                            checkpoint_every=args.checkpoint_every, max_minutes=args.max_minutes)
+                            dagger_rounds=args.dagger_rounds, teacher=args.teacher, recovery=args.recovery,
+                            bags=tuple(map(str, args.bags)), checkpoint_every=args.checkpoint_every,
+                            max_minutes=args.max_minutes)
             out.mkdir(parents=True, exist_ok=True)
             (out / "config.json").write_text(json.dumps({"run": run.to_dict(), "agent": agent.to_dict()},
                                                         indent=2))

@@ -307,3 +307,27 @@ def test_il_regularization_anchors_the_actor_loss_to_the_il_actor():
     torch.testing.assert_close(anchored.actor_loss(batch), expected)
     anchored.actor_loss(batch).backward()
     assert all(p.grad is None or not p.grad.abs().sum() for p in il.parameters()), "the IL actor stays frozen"
+
+
+def test_a_recovery_rule_rides_along_while_recording_and_its_steps_are_not_cloned():
+    from iltd3_nav.agents.bc import collect_demonstrations
+    from iltd3_nav.recovery import RotateRecovery
+    from iltd3_nav.sim.dwa import teaching_dwa
+    from iltd3_nav.sim.env import VecNavEnv
+
+    env = VecNavEnv("train-1", 2, beams=72, seed=0)
+
+    def stand(obs, new_episode):
+        return np.tile([-1.0, 0.0], (len(obs), 1))
+
+    demos = collect_demonstrations(teaching_dwa(recovery=False), env, 30, driver=stand, seed=0, progress=False,
+                                   recovery=RotateRecovery(2))
+    # a driver that always stands: the rule turns in place from the 10th step, for 15 steps
+    assert demos.recovering[:, 0].tolist() == [False] * 9 + [True] * 15 + [False] * 6
+    turning = demos.executed[demos.recovering]
+    assert np.allclose(turning[:, 0], -1.0) and np.allclose(np.abs(turning[:, 1]), 1.0)
+    assert np.allclose(demos.executed[~demos.recovering], [-1.0, 0.0])
+    kept = demos.cloned()
+    assert kept.sum() == 2 * 15 and np.array_equal(demos.labels()[kept], demos.action[~demos.recovering])
+    plain = collect_demonstrations(teaching_dwa(), env, 3, seed=0, progress=False)
+    assert plain.recovering is None and plain.cloned().all()

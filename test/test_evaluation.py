@@ -119,3 +119,16 @@ def test_cli_no_moving_drops_the_discs(tmp_path, capsys):
                             "--no-moving", "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "without its moving obstacles" in out and "0 with a moving disc" in out
+
+
+def test_the_rule_controller_turns_a_standing_controller_in_place():
+    env_world = world_from_dict(ROOM)
+    ruled = evaluation.RuleController(Standstill(), "standstill-rule")
+    (trajectory,) = evaluation.run_episodes(ruled, env_world, [0], beams=90)
+    yaw = trajectory.poses[:, 2]
+    turned = np.abs(np.diff(np.unwrap(yaw)))
+    # standing 0.9 s, then 1.5 s in place at the full 1 rad/s, then standing again (the robot never moves off)
+    assert np.all(turned[:9] == 0) and np.allclose(turned[9:24], 0.1) and np.all(turned[24:33] == 0)
+    assert np.ptp(trajectory.poses[:, :2], axis=0).max() < 1e-9
+    assert make_controller("dwa-teacher-rule").name == "dwa-teacher-rule"
+    assert make_controller("dwa-teacher-bare").dwa_kwargs["recovery"] is False

@@ -60,8 +60,8 @@ def test_ament_index_carries_the_share_files() -> None:
 
 def test_core_imports_without_rclpy() -> None:
     """The ROS-free core must not pull in rclpy (nodes are thin adapters)."""
-    core = ["perception", "sim", "models", "agents", "training", "export", "runtime", "evaluation", "reproduce",
-            "safety", "dataset", "bagio", "cli"]
+    core = ["perception", "sim", "models", "agents", "training", "export", "runtime", "recovery", "evaluation",
+            "reproduce", "safety", "dataset", "bagio", "cli"]
     code = (
         "import importlib, sys\n"
         f"for name in {core!r}: importlib.import_module('iltd3_nav.' + name)\n"

@@ -205,3 +205,39 @@ def test_a_head_the_numpy_step_does_not_implement_needs_the_torchscript_engine(t
     with pytest.raises(ModelError, match=r"Tanh layer.*engine='torchscript'"):
         NavigationPolicy.load(path)
     assert NavigationPolicy.load(path, engine="torchscript").decide(observations(1)[0], 0.0).shape == (2,)
+
+
+class StandingStep:
+    """A decision step whose proposal is always to stand (v = v_min) turning slowly, as a stuck clone would."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def initial_state(self):
+        return self.inner.initial_state()
+
+    def __call__(self, obs, state, step):
+        _, state, q = self.inner(obs, state, step)
+        return np.array([-1.0, 0.3], np.float32), state, q
+
+
+def test_a_model_trained_with_the_recovery_rule_carries_it_at_any_scan_rate(tmp_path):
+    from iltd3_nav.recovery import RecoveryConfig
+
+    path = export_random_policy(tmp_path / "r.pt", recovery=RecoveryConfig())
+    policy = NavigationPolicy.load(path)
+    assert policy.metadata["format_version"] == 3 and policy.metadata["recovery"] == RecoveryConfig().to_dict()
+    policy._decision = StandingStep(policy._decision)
+    ranges = np.where(np.arange(360) < 180, 0.4, 4.0)  # near on the right (bearings -pi..0), open on the left
+    scan = (ranges, -math.pi, 2 * math.pi / 360, 0.1, 10.0)
+    commands = [policy.act(*scan, pose=(0, 0, 0), goal=(3, 0), stamp=k * 0.025) for k in range(80)]  # 40 Hz, 2 s
+    turning = [k for k, (v, w) in enumerate(commands) if w == pytest.approx(policy.limits.w_max)]
+    assert turning[0] == 36 and turning == list(range(36, 80)), "0.9 s standing, then turning left in place"
+    assert all(v == 0.0 for v, _ in commands) and policy.recovering
+    policy.reset()
+    assert not policy.recovering
+    assert policy.act(*scan, pose=(0, 0, 0), goal=(3, 0), stamp=0.0)[1] == pytest.approx(0.3)
+
+    older = tmp_path / "v2.pt"
+    rewrite_metadata(export_random_policy(tmp_path / "plain.pt"), older, format_version=2)
+    assert NavigationPolicy.load(older).recovery is None, "format 2 files have no rule"

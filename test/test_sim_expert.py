@@ -143,3 +143,28 @@ def test_the_teachers_field_plans_only_where_it_keeps_its_margin():
     trajectory = run_episodes(teaching_expert(), GAPS, [0], beams=90)[0]
     assert trajectory.outcome == "reached"
     assert trajectory.poses[:, 0].max() > 5.8  # it went east, through the doorway
+
+
+def test_without_its_recovery_the_dwa_teacher_stands_at_a_dead_end_and_the_policys_rule_turns():
+    # a wall right between the robot and its goal: the teacher stops, and after standing a while its own
+    # recovery turns it in place, which no single observation explains; with recovery=False every label is what
+    # a fresh teacher would say, and the rule the policy carries (iltd3_nav.recovery) does the turning instead
+    from iltd3_nav.recovery import RotateRecovery
+
+    dead_end = world_from_dict({"name": "dead-end", "bounds": [0, 0, 8, 8], "time_limit": 20.0,
+                                "walls": [[3, 1, 3, 7]], "runs": [{"start": [2.4, 4, 0.0], "goal": [5, 4]}]})
+    for recovery in (True, False):
+        env = VecNavEnv(dead_end, 1, beams=360, autoreset=False)
+        obs, _ = env.reset()
+        teacher, rule = teaching_dwa(recovery=recovery), RotateRecovery(1)
+        teacher.reset(env)
+        history_mattered, turned_in_place = 0, 0
+        for _ in range(40):
+            label = teacher.act(obs, env)
+            fresh = teaching_dwa(recovery=recovery)
+            fresh.reset(env)
+            history_mattered += not np.array_equal(label, fresh.act(obs, env))
+            executed = label if recovery else rule(label, obs, env.elapsed)[0]
+            turned_in_place += int(executed[0, 0] == -1.0 and abs(executed[0, 1]) == 1.0)
+            obs, *_ = env.step(executed)
+        assert (history_mattered > 0) == recovery and turned_in_place >= 10

@@ -85,8 +85,8 @@ def test_the_teacher_flag_picks_who_labels_the_demonstrations(tmp_path, monkeypa
         make_teacher("human")
     labellers = []
 
-    def recording_teacher(name):
-        labellers.append(make_teacher(name))
+    def recording_teacher(name, recovery=True):
+        labellers.append(make_teacher(name, recovery))
         return labellers[-1]
 
     monkeypatch.setattr(training, "make_teacher", recording_teacher)
@@ -95,6 +95,29 @@ def test_the_teacher_flag_picks_who_labels_the_demonstrations(tmp_path, monkeypa
     assert len(labellers) == 2 * 3 and {t.name for t in labellers} == {"dwa-teacher"}  # 2 rounds x 3 worlds
     assert load_checkpoint(run / "checkpoint.pt")["run"]["teacher"] == "dwa"
     assert RunConfig.from_dict({"seed": 3}).teacher == "planner"  # runs from before the flag resume as they were
+
+
+def test_recovery_labels_without_the_teachers_own_and_exports_the_rule(tmp_path, monkeypatch):
+    from iltd3_nav.recovery import RecoveryConfig
+
+    built = []
+
+    def recording_teacher(name, recovery=True):
+        built.append(recovery)
+        return make_teacher(name, recovery)
+
+    monkeypatch.setattr(training, "make_teacher", recording_teacher)
+    run = tmp_path / "run"
+    assert train_main(["--algo", "il-td3", "--recovery", "--teacher", "dwa", "--episodes", "2", "--out", str(run),
+                       *TOY]) == 0
+    assert built == [False] * 6, "every labeller runs without a recovery of its own"
+    assert make_teacher("dwa", recovery=False).dwa_kwargs["recovery"] is False
+    rounds = json.loads((run / "demonstrations.json").read_text())["rounds"]
+    assert [r["pairs"] + r["recovery_pairs"] for r in rounds] == [60, 120]
+    assert export_main([str(run), "-o", str(tmp_path / "m.pt")]) == 0
+    metadata = NavigationPolicy.load(tmp_path / "m.pt").metadata
+    assert metadata["recovery"] == RecoveryConfig().to_dict() and metadata["run_config"]["recovery"] is True
+    assert RunConfig.from_dict({"seed": 3}).recovery is False
 
 
 BAG_TOY = ["--bc-epochs", "3", "--hidden", "16", "16", "--no-progress", "--no-tensorboard"]

@@ -24,6 +24,7 @@ from tqdm import tqdm
 from iltd3_nav.agents.config import AgentConfig, il_network
 from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer, episode_windows
 from iltd3_nav.models import Actor, NetworkConfig
+from iltd3_nav.recovery import RotateRecovery
 
 
 @dataclass
@@ -40,6 +41,9 @@ class Demonstrations:
     terminated: np.ndarray
     episode_step: np.ndarray
     outcomes: list[str]
+    recovering: np.ndarray | None = None
+    """(T, E) where a ``RotateRecovery`` chose the executed action (None: no rule ran): those pairs are not cloned,
+    the rule acts there."""
 
     def _check_starts(self, doing: str) -> None:
         """Both the windows and the buffer rebuild episodes from ``episode_step``: every env must start one at t = 0."""
@@ -50,6 +54,12 @@ class Demonstrations:
     def labels(self) -> np.ndarray:
         """The expert's actions (N, 2) in pair order: step-major, then env (``windows`` uses the same order)."""
         return self.action.reshape(-1, self.action.shape[-1])
+
+    def cloned(self) -> np.ndarray:
+        """Which pairs (N,) to clone, in ``labels`` order: all but those the recovery rule acted in."""
+        if self.recovering is None:
+            return np.ones(self.action.shape[0] * self.action.shape[1], bool)
+        return ~self.recovering.reshape(-1)
 
     def windows(self, history: int) -> tuple[np.ndarray, np.ndarray]:
         """Each pair's window of the last ``history`` states (N, H, D) and its mask (N, H), in ``labels`` order:
@@ -91,36 +101,49 @@ def actor_driver(actor: Actor, num_envs: int) -> Driver:
 
 
 def collect_demonstrations(controller, env, steps: int, *, driver: Driver | None = None, execute_noise: float = 0.0,
-                           seed: int = 0, progress: bool = True) -> Demonstrations:
+                           seed: int = 0, progress: bool = True,
+                           recovery: RotateRecovery | None = None) -> Demonstrations:
     """Label ``env`` (an autoresetting VecNavEnv) with ``controller`` (the evaluation Controller protocol).
 
-    The env is stepped with the controller's action, or with ``driver``'s when given, plus ``execute_noise``.
+    The env is stepped with the controller's action, or with ``driver``'s when given, plus ``execute_noise``,
+    passed through ``recovery`` when given (the rule the policy will carry: it drives as the policy will).
     """
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     controller.reset(env)
+    if recovery is not None:
+        recovery.reset()
     episode_step = np.zeros(env.num_envs, np.int64)
     new_episode = np.ones(env.num_envs, bool)
     record: dict[str, list] = {k: [] for k in ("obs", "action", "executed", "reward", "next_obs", "terminated",
-                                               "episode_step")}
+                                               "episode_step", "recovering")}
     outcomes: list[str] = []
     for _ in tqdm(range(steps), desc="expert demonstrations", unit="step", disable=not progress):
         action = np.asarray(controller.act(obs, env), dtype=np.float32)
         executed = action if driver is None else np.asarray(driver(obs, new_episode), dtype=np.float32)
         executed = np.clip(executed + rng.normal(0.0, execute_noise, action.shape), -1, 1).astype(np.float32)
+        recovering = np.zeros(env.num_envs, bool)
+        if recovery is not None:
+            executed, recovering = recovery(executed, obs, env.elapsed)
         next_obs, reward, terminated, truncated, info = env.step(executed)
         done = terminated | truncated
         final = next_obs.copy()
         if "final_obs" in info:
             final[info["_final_obs"]] = info["final_obs"][info["_final_obs"]]
         for key, value in (("obs", obs), ("action", action), ("executed", executed), ("reward", reward),
-                           ("next_obs", final), ("terminated", terminated), ("episode_step", episode_step)):
+                           ("next_obs", final), ("terminated", terminated), ("episode_step", episode_step),
+                           ("recovering", recovering)):
             record[key].append(np.array(value))
         outcomes += [str(o) for o in info["outcome"][done]]
         episode_step = np.where(done, 0, episode_step + 1)
         new_episode = done
+        if recovery is not None:
+            recovery.reset(done)
         obs = next_obs
-    return Demonstrations(**{k: np.stack(v) for k, v in record.items()}, outcomes=outcomes)
+    arrays = {k: np.stack(v) for k, v in record.items()}
+    if recovery is None:
+        arrays["recovering"] = None
+    return Demonstrations(**arrays, outcomes=outcomes)
 
 
 def imitation_loss(predicted: torch.Tensor, target: torch.Tensor, mode_width: float = 0.0) -> torch.Tensor:

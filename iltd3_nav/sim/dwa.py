@@ -33,7 +33,7 @@ class DWA:
                  margin: float = 0.1, heading: float = 1.0, clearance: float = 0.4, velocity: float = 1.0,
                  heading_time: float = 0.4, stuck_steps: int = 10, recovery_steps: int = 15,
                  progress: float = 0.5, clearance_cap: float = 1.0, brake: float = 0.5, moving_margin: float = 0.15,
-                 window: bool = True, dt: float = 0.1) -> None:
+                 window: bool = True, recovery: bool = True, dt: float = 0.1) -> None:
         self.limits = limits or ActionLimits()
         self.commands = command_fan(self.limits.v_max, self.limits.w_max, 6, 11, self.limits.v_min)
         self.times = np.linspace(horizon / rollout_steps, horizon, rollout_steps)
@@ -47,6 +47,7 @@ class DWA:
                            else np.array([np.inf, np.inf]))
         self.horizon = horizon
         self.stuck_steps, self.recovery_steps = stuck_steps, recovery_steps
+        self.recovery = recovery
         self.heading_step = int(np.argmin(np.abs(self.times - heading_time)))
         self.previous = np.zeros((0, 2))
 
@@ -104,20 +105,21 @@ class DWA:
             fallback = np.where(reachable, -1e3 + np.minimum(gap, disc_gap).min(axis=-1), -np.inf)
         best = np.argmax(np.where(admissible, score, fallback), axis=1)
         chosen = self.commands[best]
-        # rotate recovery (as in ROS navigation): standing still for stuck_steps, or no admissible command,
-        # starts recovery_steps of turning in place towards the more open side of the scan
-        standing = (chosen[:, 0] <= self.limits.v_min + 1e-9) | ~admissible.any(axis=1)
-        self._standing = np.where(standing, self._standing + 1, 0)
-        start = (self._standing >= self.stuck_steps) & (self._recovering == 0)
-        side = np.sign(np.sum(np.linalg.norm(points, axis=-1) * np.sign(points[..., 1]), axis=-1) + 1e-9)
-        self._turn = np.where(start, side, self._turn)
-        self._recovering = np.where(start, self.recovery_steps, np.maximum(self._recovering - 1, 0))
-        recover = self._recovering > 0
-        if foresight:  # a disc leaves no admissible arc: the widest-gap escape, not a turn on the spot
-            recover &= admissible.any(axis=1)
-        chosen[recover] = np.stack([np.full(recover.sum(), self.limits.v_min),
-                                    self._turn[recover] * self.limits.w_max], axis=-1)
-        self._standing[recover] = 0
+        if self.recovery:  # off: the command is a function of this step's inputs alone (``iltd3_nav.recovery``)
+            # rotate recovery (as in ROS navigation): standing still for stuck_steps, or no admissible command,
+            # starts recovery_steps of turning in place towards the more open side of the scan
+            standing = (chosen[:, 0] <= self.limits.v_min + 1e-9) | ~admissible.any(axis=1)
+            self._standing = np.where(standing, self._standing + 1, 0)
+            start = (self._standing >= self.stuck_steps) & (self._recovering == 0)
+            side = np.sign(np.sum(np.linalg.norm(points, axis=-1) * np.sign(points[..., 1]), axis=-1) + 1e-9)
+            self._turn = np.where(start, side, self._turn)
+            self._recovering = np.where(start, self.recovery_steps, np.maximum(self._recovering - 1, 0))
+            recover = self._recovering > 0
+            if foresight:  # a disc leaves no admissible arc: the widest-gap escape, not a turn on the spot
+                recover &= admissible.any(axis=1)
+            chosen[recover] = np.stack([np.full(recover.sum(), self.limits.v_min),
+                                        self._turn[recover] * self.limits.w_max], axis=-1)
+            self._standing[recover] = 0
         self.previous = chosen
         return chosen[:, 0].copy(), chosen[:, 1].copy()
 
@@ -156,7 +158,7 @@ class DWAController:
         return env.robot.limits.to_normalized(v, w)
 
 
-def teaching_dwa() -> DWAController:
+def teaching_dwa(recovery: bool = True) -> DWAController:
     """DWA with foresight, configured to label imitation data (``iltd3 train --teacher dwa``).
 
     Why beside the planner teacher (``iltd3_nav.sim.expert.teaching_expert``): that one turns by its global
@@ -164,6 +166,8 @@ def teaching_dwa() -> DWAController:
     left in some and right in others. This one decides from the scan and the goal, plus the discs' motion,
     which a policy with a history of scans can in principle infer. Like the planner teacher it may pick any
     command each step (``window=False``) and keeps a wider margin (0.2 m, clearance weighted 1.0) than the
-    baseline, so a clone's small error is not a collision.
+    baseline, so a clone's small error is not a collision. ``recovery=False`` (``iltd3 train --recovery``):
+    without its rotate recovery, whose timer a clone cannot see; the policy then carries one of its own.
     """
-    return DWAController(name="dwa-teacher", foresight=True, window=False, margin=0.2, clearance=1.0)
+    return DWAController(name="dwa-teacher", foresight=True, window=False, margin=0.2, clearance=1.0,
+                         recovery=recovery)

@@ -1,0 +1,96 @@
+"""A rotate-in-place recovery that a policy carries with it (``iltd3 train --recovery``), ROS-free and vectorised.
+
+Why: the DWA teacher gets out of dead ends (a wall between the robot and its goal) by a rotate recovery driven by
+how long it has stood, state that no single observation shows, so a clone of its labels parks where the teacher
+would have turned. With ``--recovery`` the teacher labels without its own recovery, this rule runs beside the
+clone in training and in the exported policy (the runtime applies it after every decision), and the pairs in
+which it acted are left out of the cloning: the clone learns what is a function of what it sees, and the rule
+keeps the memory.
+
+The rule, in time rather than control steps so that it works at any scan rate: a proposal slower than
+``stand_speed`` for ``stuck_time`` seconds starts ``recovery_time`` seconds of turning in place at full rate
+towards the more open side of the sectors (ranges capped at ``side_range``, the side DWA would pick), after which
+the proposals drive again. DWA keeps its own step-counted recovery (``iltd3_nav.sim.dwa``): that baseline's
+figures depend on it bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from iltd3_nav.perception import ObservationSpec, sector_centers
+from iltd3_nav.sim.robot import ActionLimits
+
+TIME_TOLERANCE = 1e-6
+"""Stamps are sums of periods; a threshold reached up to this many seconds early counts as reached."""
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """The rule's settings (exported models record them; defaults match DWA's 10 standing steps, 15 turning)."""
+
+    stand_speed: float = 0.05
+    """m/s: a proposal slower than this counts as standing."""
+    stuck_time: float = 0.9
+    """s standing (10 control steps of 0.1 s, the first at 0) before a recovery starts."""
+    recovery_time: float = 1.5
+    """s of turning in place (15 control steps)."""
+    side_range: float = 3.0
+    """m: ranges are capped here when choosing the more open side."""
+
+    def __post_init__(self) -> None:
+        if not (self.stand_speed >= 0 and self.stuck_time >= 0 and self.recovery_time > 0 and self.side_range > 0):
+            raise ValueError(f"invalid recovery settings {self}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> RecoveryConfig:
+        return cls(**{k: float(data[k]) for k in ("stand_speed", "stuck_time", "recovery_time", "side_range")})
+
+
+class RotateRecovery:
+    """The rule for ``num_envs`` robots at once (the runtime uses one): ``__call__`` takes their proposals and
+    observations at ``stamp`` and returns the actions to execute and where the rule overrode the proposal."""
+
+    def __init__(self, num_envs: int, config: RecoveryConfig | None = None, limits: ActionLimits | None = None,
+                 spec: ObservationSpec | None = None) -> None:
+        self.config = config or RecoveryConfig()
+        self.limits = limits or ActionLimits()
+        self.spec = spec or ObservationSpec()
+        self._side_sign = np.sign(np.sin(sector_centers(self.spec.sectors)))  # +1 left of the heading, -1 right
+        self._standing_since = np.full(num_envs, np.nan)
+        self._recover_until = np.full(num_envs, -np.inf)
+        self._turn = np.ones(num_envs)
+
+    def reset(self, envs: np.ndarray | None = None) -> None:
+        """Forget the state of ``envs`` (a mask or indices; all when None): a new episode or goal."""
+        envs = slice(None) if envs is None else envs
+        self._standing_since[envs] = np.nan
+        self._recover_until[envs] = -np.inf
+        self._turn[envs] = 1.0
+
+    def __call__(self, actions: np.ndarray, obs: np.ndarray, stamp: np.ndarray | float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised actions (E, 2) to execute and the mask (E,) of those the rule chose, for proposals
+        ``actions`` (E, 2), normalised observations ``obs`` (E, spec.size) and their times ``stamp`` (s)."""
+        c = self.config
+        stamp = np.broadcast_to(np.asarray(stamp, dtype=np.float64), self._turn.shape)
+        v, _ = self.limits.to_si(actions)
+        standing = v < c.stand_speed
+        self._standing_since = np.where(standing, np.where(np.isnan(self._standing_since), stamp,
+                                                           self._standing_since), np.nan)
+        idle = stamp >= self._recover_until - TIME_TOLERANCE
+        start = standing & idle & (stamp - self._standing_since >= c.stuck_time - TIME_TOLERANCE)
+        ranges = np.minimum(obs[:, :self.spec.sectors] * self.spec.max_range, c.side_range)
+        side = np.sign(ranges @ self._side_sign + 1e-9)
+        self._turn = np.where(start, side, self._turn)
+        self._recover_until = np.where(start, stamp + c.recovery_time, self._recover_until)
+        active = stamp < self._recover_until - TIME_TOLERANCE
+        self._standing_since[active] = np.nan
+        executed = np.array(actions, dtype=np.float32, copy=True)
+        executed[active] = self.limits.to_normalized(self.limits.v_min, self._turn[active] * self.limits.w_max)
+        return executed, active

@@ -1,0 +1,63 @@
+"""The rotate recovery a policy carries: when it starts, how it turns, that it is rate-independent and resets."""
+
+import numpy as np
+import pytest
+
+from iltd3_nav.recovery import RecoveryConfig, RotateRecovery
+
+STAND = np.array([[-1.0, 0.2]], np.float32)  # v = v_min: standing, whatever the turn
+DRIVE = np.array([[0.0, 0.2]], np.float32)  # v = 0.25 m/s
+
+
+def open_on(side: str) -> np.ndarray:
+    """Normalised observation with everything near (0.5 m) except free sectors on the left or right half."""
+    obs = np.full((1, 38), 0.1, np.float32)
+    if side == "left":
+        obs[0, 18:36] = 1.0  # sectors 18-35: bearings 0..pi (left)
+    else:
+        obs[0, 0:18] = 1.0
+    return obs
+
+
+def drive(rule: RotateRecovery, proposals: list[np.ndarray], obs: np.ndarray, period: float):
+    out = [rule(p, obs, k * period) for k, p in enumerate(proposals)]
+    return np.array([e[0] for e, _ in out]), np.array([a[0] for _, a in out])
+
+
+@pytest.mark.parametrize("side, turn", [("left", 1.0), ("right", -1.0)])
+def test_standing_for_stuck_time_starts_turning_in_place_towards_the_open_side(side, turn):
+    executed, active = drive(RotateRecovery(1), [STAND] * 40, open_on(side), 0.1)
+    # the 10th standing step (t = 0.9 s) starts 15 steps (1.5 s) of turning in place at full rate
+    assert active.tolist() == [False] * 9 + [True] * 15 + [False] * 9 + [True] * 7
+    assert np.allclose(executed[active], [-1.0, turn]) and np.allclose(executed[~active], STAND)
+
+
+def test_the_rule_keeps_time_not_steps():
+    at_10hz = drive(RotateRecovery(1), [STAND] * 30, open_on("left"), 0.1)[1]
+    at_40hz = drive(RotateRecovery(1), [STAND] * 120, open_on("left"), 0.025)[1]
+    starts = [np.flatnonzero(a)[0] * p for a, p in ((at_10hz, 0.1), (at_40hz, 0.025))]
+    assert starts == pytest.approx([0.9, 0.9]) and at_40hz.sum() * 0.025 == pytest.approx(1.5)
+
+
+def test_moving_proposals_are_never_overridden_and_a_move_restarts_the_count():
+    proposals = ([STAND] * 8 + [DRIVE]) * 5
+    executed, active = drive(RotateRecovery(1), proposals, open_on("left"), 0.1)
+    assert not active.any() and np.array_equal(executed, np.concatenate(proposals))
+
+
+def test_reset_forgets_a_robot_and_only_that_one():
+    rule = RotateRecovery(2, RecoveryConfig(stuck_time=0.2, recovery_time=1.0))
+    obs = np.repeat(open_on("right"), 2, axis=0)
+    for k in range(3):
+        _, active = rule(np.repeat(STAND, 2, axis=0), obs, k * 0.1)
+    assert active.all()
+    rule.reset(np.array([True, False]))
+    _, active = rule(np.repeat(STAND, 2, axis=0), obs, 0.3)
+    assert active.tolist() == [False, True]
+
+
+def test_config_round_trips_and_refuses_nonsense():
+    config = RecoveryConfig(stand_speed=0.02, stuck_time=2.0, recovery_time=1.0, side_range=2.5)
+    assert RecoveryConfig.from_dict(config.to_dict()) == config
+    with pytest.raises(ValueError, match="invalid recovery"):
+        RecoveryConfig(recovery_time=0.0)
