@@ -44,7 +44,7 @@ class Collector:
         self.step = np.zeros(n, np.int64)
 
     def __call__(self) -> int:
-        action, _ = self.agent.explore(*self.window.tensors(), self.rng)
+        action, *_ = self.agent.explore(*self.window.tensors(), self.rng)
         next_obs, reward, terminated, truncated, _ = self.env.step(action)
         done = terminated | truncated
         self.buffer.add(self.obs, action, reward, next_obs, terminated, self.step)

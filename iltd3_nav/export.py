@@ -25,7 +25,8 @@ from iltd3_nav.recovery import RecoveryConfig
 from iltd3_nav.sim.robot import ActionLimits
 
 FORMAT_VERSION = 3
-"""3 added ``recovery`` (the rotate-recovery rule a policy carries, or null); 2 files load as having none."""
+"""Written for a policy that carries a rotate-recovery rule (``recovery``), which a format-2 runtime would ignore;
+files without one stay format 2, so older runtimes still load them."""
 METADATA_FILE = "metadata.json"
 YAW_CONVENTION = "REP 103: x forward, y left, yaw counter-clockwise from +x (rad); goal angle in the robot frame"
 CONTROL_PERIOD = 0.1
@@ -85,7 +86,7 @@ def export_policy(
         warnings.simplefilter("ignore", DeprecationWarning)
         scripted = torch.jit.script(module)
     metadata = {
-        "format_version": FORMAT_VERSION,
+        "format_version": FORMAT_VERSION if recovery is not None else 2,
         "algorithm": algorithm,
         "observation": observation.to_dict(),
         "history": network.history,

@@ -9,9 +9,10 @@ keeps the memory.
 
 The rule, in time rather than control steps so that it works at any scan rate: a proposal slower than
 ``stand_speed`` for ``stuck_time`` seconds starts ``recovery_time`` seconds of turning in place at full rate
-towards the more open side of the sectors (ranges capped at ``side_range``, the side DWA would pick), after which
-the proposals drive again. DWA keeps its own step-counted recovery (``iltd3_nav.sim.dwa``): that baseline's
-figures depend on it bit for bit.
+towards the more open side of the sectors (ranges capped at ``side_range``; about the side DWA would pick), after
+which the proposals drive again. It judges the policy's intent: in training, where noise is added to what is
+executed, it reads the proposal before the noise, as it will on the robot. DWA keeps its own step-counted
+recovery (``iltd3_nav.sim.dwa``): that baseline's figures depend on it bit for bit.
 """
 
 from __future__ import annotations
@@ -73,13 +74,15 @@ class RotateRecovery:
         self._recover_until[envs] = -np.inf
         self._turn[envs] = 1.0
 
-    def __call__(self, actions: np.ndarray, obs: np.ndarray, stamp: np.ndarray | float
-                 ) -> tuple[np.ndarray, np.ndarray]:
-        """Normalised actions (E, 2) to execute and the mask (E,) of those the rule chose, for proposals
-        ``actions`` (E, 2), normalised observations ``obs`` (E, spec.size) and their times ``stamp`` (s)."""
+    def __call__(self, proposals: np.ndarray, obs: np.ndarray, stamp: np.ndarray | float,
+                 executed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised actions (E, 2) to execute and the mask (E,) of those the rule chose, for the policy's
+        ``proposals`` (E, 2), normalised observations ``obs`` (E, spec.size) and their times ``stamp`` (s).
+        ``executed``: what would be executed instead of the proposals where the rule does not act (training's
+        noisy actions); default the proposals."""
         c = self.config
         stamp = np.broadcast_to(np.asarray(stamp, dtype=np.float64), self._turn.shape)
-        v, _ = self.limits.to_si(actions)
+        v, _ = self.limits.to_si(proposals)
         standing = v < c.stand_speed
         self._standing_since = np.where(standing, np.where(np.isnan(self._standing_since), stamp,
                                                            self._standing_since), np.nan)
@@ -91,6 +94,6 @@ class RotateRecovery:
         self._recover_until = np.where(start, stamp + c.recovery_time, self._recover_until)
         active = stamp < self._recover_until - TIME_TOLERANCE
         self._standing_since[active] = np.nan
-        executed = np.array(actions, dtype=np.float32, copy=True)
+        executed = np.array(proposals if executed is None else executed, dtype=np.float32, copy=True)
         executed[active] = self.limits.to_normalized(self.limits.v_min, self._turn[active] * self.limits.w_max)
         return executed, active

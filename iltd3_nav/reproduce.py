@@ -42,18 +42,24 @@ METRICS = ("success_rate", "avg_time_s", "avg_reward", "collisions", "timeouts")
 
 
 RESUMABLE = ("episodes", "max_minutes", "checkpoint_every")
-"""Run settings a resumed run may change (it trains on, under another cap); any other difference means the run
-folder holds a different experiment."""
+"""Run settings a resumed run may change (it trains on, under another cap; more episodes, never fewer); any other
+difference means the run folder holds a different experiment."""
+IMITATION = ("demo_steps", "execute_noise", "dagger_rounds", "teacher", "bags", "bc_lr", "bc_epochs", "bc_batch_size",
+             "il_lstm", "bc_mode_width", "warm_start", "critic_warmup", "il_regularization")
+"""Settings only il and il-td3 use: ddpg, td3 and td3-lstm runs are reused whatever they say."""
 
 
 def check_reusable(checkpoint: Path, run: RunConfig, agent: AgentConfig) -> None:
     """Raise ValueError naming every setting in which the run at ``checkpoint`` differs from the one asked for,
-    so a table never reports a run trained by other settings (another teacher, loss or budget)."""
+    so a table never reports a run trained by other settings (another teacher, loss, or more episodes)."""
     stored = load_checkpoint(checkpoint)
     had = {**RunConfig.from_dict(stored["run"]).to_dict(), **AgentConfig.from_dict(stored["agent_config"]).to_dict()}
     wanted = {**run.to_dict(), **agent.to_dict()}
+    ignored = RESUMABLE + (IMITATION if run.algorithm not in ("il", "il-td3") else ())
     differ = [f"{key} {had[key]!r} (asked: {wanted[key]!r})" for key in wanted
-              if key not in RESUMABLE and had[key] != wanted[key]]
+              if key not in ignored and had[key] != wanted[key]]
+    if run.algorithm != "il" and stored["progress"]["episodes"] > run.episodes:
+        differ.append(f"{stored['progress']['episodes']} episodes trained (asked: {run.episodes})")
     if differ:
         raise ValueError(f"{checkpoint} was trained with other settings: {'; '.join(differ)}. Pass another --runs "
                          "folder (or delete this run) to train with these")
@@ -66,7 +72,8 @@ def train_run(algorithm: str, seed: int, run_dir: Path, run: RunConfig, agent: A
     agent = AgentConfig.from_dict({**agent.to_dict(), "algorithm": algorithm})
     if (run_dir / CHECKPOINT_NAME).is_file():
         check_reusable(run_dir / CHECKPOINT_NAME, config, agent)
-        trainer = Trainer.resume(run_dir, episodes=run.episodes, progress=progress, tensorboard=False)
+        trainer = Trainer.resume(run_dir, episodes=run.episodes, progress=progress, tensorboard=False,
+                                 max_minutes=run.max_minutes or None)
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
         trainer = Trainer(config, agent, run_dir, progress=progress, tensorboard=False)

@@ -364,8 +364,8 @@ class NavigationPolicy:
             self._committed = state
         self._last_obs = x
         self.last_q = q
-        if self.recovery is not None:
-            executed, chosen = self.recovery(action[None], x[None], stamp)
+        if self.recovery is not None:  # timed on the step grid, as in training: stamp jitter moves nothing
+            executed, chosen = self.recovery(action[None], x[None], self._opened_at)
             action, self.recovering = executed[0], bool(chosen[0])
         return action
 

@@ -96,15 +96,15 @@ TEACHERS = {"planner": "teacher", "dwa": "dwa-teacher"}
 (``iltd3_nav.sim.dwa.teaching_dwa`` says why)."""
 
 
-def make_teacher(name: str, recovery: bool = True):
+def make_teacher(name: str, own_recovery: bool = True):
     """The demonstrator and DAgger labeller ``name`` (a key of ``TEACHERS``), an evaluation Controller;
-    ``recovery=False`` for a policy that carries its own (the DWA teacher's then is off; the planner has none)."""
+    ``own_recovery=False`` for a policy that carries its own (``RunConfig.recovery``): the DWA teacher's is then
+    off (the planner has none)."""
     from iltd3_nav.evaluation import make_controller
-    from iltd3_nav.sim.dwa import teaching_dwa
 
     if name not in TEACHERS:
         raise ValueError(f"unknown teacher {name!r}: use one of {', '.join(TEACHERS)}")
-    return teaching_dwa(recovery=False) if name == "dwa" and not recovery else make_controller(TEACHERS[name])
+    return make_controller(f"{TEACHERS[name]}-bare" if name == "dwa" and not own_recovery else TEACHERS[name])
 
 
 def make_recovery(run: RunConfig):
@@ -211,7 +211,7 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
         for k, world in enumerate(run.worlds):
             seed = run.seed * 1000 + 100 * round_ + k
             demos = collect_demonstrations(
-                make_teacher(run.teacher, recovery=not run.recovery), make_env(world, run, seed=seed),
+                make_teacher(run.teacher, own_recovery=not run.recovery), make_env(world, run, seed=seed),
                 max(1, run.demo_steps // len(run.worlds)),
                 driver=None if actor is None else actor_driver(actor, run.num_envs),
                 execute_noise=run.execute_noise if actor is None else 0.0, seed=seed, progress=progress,
@@ -332,14 +332,16 @@ class Trainer:
         with (self.out / "bc.csv").open("a", newline="") as f:
             csv.writer(f).writerows(("warm-start", epoch, loss) for epoch, loss in enumerate(losses))
 
-    def _warmup_action(self, seq: torch.Tensor, valid: torch.Tensor) -> np.ndarray:
-        """Before learning starts: IL-TD3 follows its IL actor (+ noise), the others act uniformly at random."""
+    def _warmup_action(self, seq: torch.Tensor, valid: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """Before learning starts: IL-TD3 follows its IL actor (+ noise), the others act uniformly at random.
+        Returns the executed actions and the proposals before the noise (``explore``'s first and last)."""
         if self.il_actor is None:
-            return self.rng.uniform(-1.0, 1.0, (len(seq), 2)).astype(np.float32)
+            action = self.rng.uniform(-1.0, 1.0, (len(seq), 2)).astype(np.float32)
+            return action, action
         with torch.no_grad():
             action = self.il_actor(seq, valid).numpy()
         noise = self.rng.normal(0.0, self.agent.exploration_noise, action.shape)
-        return np.clip(action + noise, -1.0, 1.0).astype(np.float32)
+        return np.clip(action + noise, -1.0, 1.0).astype(np.float32), action
 
     def _train_actor_critic(self, start: float) -> None:
         run, agent, learner, buffer = self.run, self.agent, self.learner, self.buffer
@@ -363,12 +365,13 @@ class Trainer:
                        and self.counters["episodes"] < run.episodes and time.monotonic() < self._deadline):
                     seq, valid = window.tensors()
                     if self.counters["env_steps"] < agent.learning_starts:
-                        action, use_il = self._warmup_action(seq, valid), np.full(run.num_envs,
-                                                                                self.il_actor is not None)
+                        action, proposal = self._warmup_action(seq, valid)
+                        use_il = np.full(run.num_envs, self.il_actor is not None)
                     else:
-                        action, use_il = learner.explore(seq, valid, self.rng)
+                        action, use_il, proposal = learner.explore(seq, valid, self.rng)
                     if recovery is not None:  # the policy's rule acts in training as on the robot
-                        action, _ = recovery(action, obs, env.elapsed)
+                        action, chosen = recovery(proposal, obs, env.elapsed, action)
+                        use_il &= ~chosen
                     next_obs, reward, terminated, truncated, info = env.step(action)
                     done = terminated | truncated
                     final = next_obs.copy()
@@ -500,7 +503,11 @@ def checked_worlds(worlds: list[str]) -> tuple[str, ...]:
 
 
 def main(argv: list[str]) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.recovery and args.bags:
+        parser.error("--recovery cannot be used with --bags: the rule must ride along while the demonstrations are "
+                     "recorded, and a bag's pairs include its driver's own recoveries")
     torch.set_num_threads(1)
     out: Path = args.out
     try:

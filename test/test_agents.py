@@ -144,7 +144,7 @@ def test_smoke_updates_keep_losses_finite_and_delay_the_actor(algorithm):
     window.push(obs, np.ones(2, bool))
     stats = []
     for _ in range(300):
-        action, _ = agent.explore(*window.tensors(), rng)
+        action, *_ = agent.explore(*window.tensors(), rng)
         assert action.shape == (2, 2) and np.abs(action).max() <= 1
         next_obs = np.clip(obs + 0.1 * rng.standard_normal(obs.shape), -1, 1).astype(np.float32)
         done = rng.random(2) < 0.05

@@ -74,7 +74,8 @@ def test_random_policy_of_every_algorithm_loads_with_its_metadata(tmp_path, algo
     path = export_random_policy(tmp_path / f"{algorithm}.pt", algorithm=algorithm, history=4)
     policy = NavigationPolicy.load(path)
     meta = policy.metadata
-    assert meta["format_version"] == FORMAT_VERSION and meta["algorithm"] == algorithm
+    assert meta["format_version"] == 2 and meta["algorithm"] == algorithm and meta["recovery"] is None
+    assert FORMAT_VERSION == 3, "written only for a policy with a recovery rule (test_runtime)"
     assert meta["history"] == (4 if algorithm in ("td3-lstm", "il-td3") else 1)
     assert meta["observation"] == {"sectors": 36, "max_range": 5.0, "goal_distance_scale": 10.0}
     assert meta["action_limits"] == {"v_min": 0.0, "v_max": 0.5, "w_max": 1.0}

@@ -40,7 +40,7 @@ def test_the_rule_keeps_time_not_steps():
 
 
 def test_moving_proposals_are_never_overridden_and_a_move_restarts_the_count():
-    proposals = ([STAND] * 8 + [DRIVE]) * 5
+    proposals = ([STAND] * 9 + [DRIVE]) * 5  # one standing step short of the 10 that start a recovery
     executed, active = drive(RotateRecovery(1), proposals, open_on("left"), 0.1)
     assert not active.any() and np.array_equal(executed, np.concatenate(proposals))
 
@@ -61,3 +61,12 @@ def test_config_round_trips_and_refuses_nonsense():
     assert RecoveryConfig.from_dict(config.to_dict()) == config
     with pytest.raises(ValueError, match="invalid recovery"):
         RecoveryConfig(recovery_time=0.0)
+
+
+def test_the_rule_judges_the_proposal_not_the_noise_added_to_what_is_executed():
+    rng = np.random.default_rng(0)
+    rule = RotateRecovery(1)
+    for k in range(10):
+        noisy = np.clip(STAND + rng.normal(0, 0.5, (1, 2)), -1, 1).astype(np.float32)  # often "moving"
+        executed, active = rule(STAND, open_on("left"), k * 0.1, noisy)
+        assert np.array_equal(executed, [[-1.0, 1.0]] if k == 9 else noisy) and active[0] == (k == 9)

@@ -84,12 +84,13 @@ def test_act_maps_a_raw_scan_to_si_commands_within_limits(tmp_path):
         assert 0.0 <= v <= 0.5 and -1.0 <= w <= 1.0
 
 
-def rewrite_metadata(src, dst, **changes):
+def rewrite_metadata(src, dst, drop=(), **changes):
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
         for item in zin.infolist():
             data = zin.read(item)
             if item.filename.endswith("extra/metadata.json"):
-                data = json.dumps({**json.loads(data), **changes}).encode()
+                metadata = {**json.loads(data), **changes}
+                data = json.dumps({k: v for k, v in metadata.items() if k not in drop}).encode()
             zout.writestr(item, data)
 
 
@@ -230,14 +231,21 @@ def test_a_model_trained_with_the_recovery_rule_carries_it_at_any_scan_rate(tmp_
     policy._decision = StandingStep(policy._decision)
     ranges = np.where(np.arange(360) < 180, 0.4, 4.0)  # near on the right (bearings -pi..0), open on the left
     scan = (ranges, -math.pi, 2 * math.pi / 360, 0.1, 10.0)
-    commands = [policy.act(*scan, pose=(0, 0, 0), goal=(3, 0), stamp=k * 0.025) for k in range(80)]  # 40 Hz, 2 s
+    jitter = np.random.default_rng(0).uniform(-0.004, 0.004, 104)
+    commands = [policy.act(*scan, pose=(0, 0, 0), goal=(3, 0), stamp=k * 0.025 + jitter[k])  # 40 Hz, 2.6 s
+                for k in range(104)]
     turning = [k for k, (v, w) in enumerate(commands) if w == pytest.approx(policy.limits.w_max)]
-    assert turning[0] == 36 and turning == list(range(36, 80)), "0.9 s standing, then turning left in place"
-    assert all(v == 0.0 for v, _ in commands) and policy.recovering
+    assert turning == list(range(36, 96)), "0.9 s standing, then 1.5 s turning left in place, timed on the steps"
+    assert all(v == 0.0 for v, _ in commands) and not policy.recovering
+    assert commands[-1][1] == pytest.approx(0.3 * policy.limits.w_max), "then the proposals again"
+    policy.act(*scan, pose=(0, 0, 0), goal=(3, 0), stamp=3.35)
+    assert policy.recovering, "standing since the 2.4 s step: the next recovery"
     policy.reset()
     assert not policy.recovering
     assert policy.act(*scan, pose=(0, 0, 0), goal=(3, 0), stamp=0.0)[1] == pytest.approx(0.3)
 
+    plain = export_random_policy(tmp_path / "plain.pt")
+    assert NavigationPolicy.load(plain).metadata["format_version"] == 2, "older runtimes still load it"
     older = tmp_path / "v2.pt"
-    rewrite_metadata(export_random_policy(tmp_path / "plain.pt"), older, format_version=2)
+    rewrite_metadata(plain, older, drop=("recovery",))
     assert NavigationPolicy.load(older).recovery is None, "format 2 files have no rule"

@@ -85,8 +85,8 @@ def test_the_teacher_flag_picks_who_labels_the_demonstrations(tmp_path, monkeypa
         make_teacher("human")
     labellers = []
 
-    def recording_teacher(name, recovery=True):
-        labellers.append(make_teacher(name, recovery))
+    def recording_teacher(name, own_recovery=True):
+        labellers.append(make_teacher(name, own_recovery))
         return labellers[-1]
 
     monkeypatch.setattr(training, "make_teacher", recording_teacher)
@@ -98,26 +98,40 @@ def test_the_teacher_flag_picks_who_labels_the_demonstrations(tmp_path, monkeypa
 
 
 def test_recovery_labels_without_the_teachers_own_and_exports_the_rule(tmp_path, monkeypatch):
+    import yaml
+
     from iltd3_nav.recovery import RecoveryConfig
 
-    built = []
+    built, fitted = [], []
 
-    def recording_teacher(name, recovery=True):
-        built.append(recovery)
-        return make_teacher(name, recovery)
+    def recording_teacher(name, own_recovery=True):
+        built.append(own_recovery)
+        return make_teacher(name, own_recovery)
 
+    def recording_bc(states, actions, *args, **kwargs):
+        fitted.append(len(states))
+        return train_bc(states, actions, *args, **kwargs)
+
+    train_bc = training.train_bc
     monkeypatch.setattr(training, "make_teacher", recording_teacher)
+    monkeypatch.setattr(training, "train_bc", recording_bc)
+    # a wall between start and goal: the teacher, without its own recovery, stands there; the rule turns
+    dead_end = tmp_path / "dead-end.yaml"
+    dead_end.write_text(yaml.safe_dump({"name": "dead-end", "bounds": [0, 0, 8, 8], "time_limit": 20.0,
+                                        "walls": [[3, 1, 3, 7]], "runs": [{"start": [2.4, 4, 0], "goal": [5, 4]}]}))
     run = tmp_path / "run"
     assert train_main(["--algo", "il-td3", "--recovery", "--teacher", "dwa", "--episodes", "2", "--out", str(run),
-                       *TOY]) == 0
-    assert built == [False] * 6, "every labeller runs without a recovery of its own"
-    assert make_teacher("dwa", recovery=False).dwa_kwargs["recovery"] is False
+                       "--worlds", str(dead_end), *TOY]) == 0
+    assert built == [False] * 2, "every labeller runs without a recovery of its own"
     rounds = json.loads((run / "demonstrations.json").read_text())["rounds"]
-    assert [r["pairs"] + r["recovery_pairs"] for r in rounds] == [60, 120]
+    assert [r["pairs"] + r["recovery_pairs"] for r in rounds] == [60, 120] and rounds[0]["recovery_pairs"] > 0
+    assert fitted == [rounds[0]["pairs"], rounds[1]["pairs"], rounds[1]["pairs"]], "IL rounds, then the warm start"
     assert export_main([str(run), "-o", str(tmp_path / "m.pt")]) == 0
     metadata = NavigationPolicy.load(tmp_path / "m.pt").metadata
     assert metadata["recovery"] == RecoveryConfig().to_dict() and metadata["run_config"]["recovery"] is True
     assert RunConfig.from_dict({"seed": 3}).recovery is False
+    with pytest.raises(SystemExit):
+        train_main(["--algo", "il", "--recovery", "--bags", "x.npz", "--out", str(tmp_path / "bags")])
 
 
 BAG_TOY = ["--bc-epochs", "3", "--hidden", "16", "16", "--no-progress", "--no-tensorboard"]
@@ -251,3 +265,11 @@ def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_
     err = capsys.readouterr().err
     assert "il-s0/checkpoint.pt was trained with other settings: teacher 'dwa' (asked: 'planner')" in err
     assert "bc_mode_width" not in err
+    td3_only = [*argv[:-2], "--teacher", "planner"]
+    td3_only[1:3] = ["td3"]
+    assert reproduce_main(td3_only) == 0, "td3 runs never used the teacher: reused"
+    assert (tmp_path / "runs" / "td3-s0" / "episodes.csv").read_text() == before
+    fewer = [*td3_only]
+    fewer[fewer.index("--episodes") + 1] = "1"
+    assert reproduce_main(fewer) == 1
+    assert "episodes trained (asked: 1)" in capsys.readouterr().err

@@ -120,11 +120,11 @@ def collect_demonstrations(controller, env, steps: int, *, driver: Driver | None
     outcomes: list[str] = []
     for _ in tqdm(range(steps), desc="expert demonstrations", unit="step", disable=not progress):
         action = np.asarray(controller.act(obs, env), dtype=np.float32)
-        executed = action if driver is None else np.asarray(driver(obs, new_episode), dtype=np.float32)
-        executed = np.clip(executed + rng.normal(0.0, execute_noise, action.shape), -1, 1).astype(np.float32)
+        proposal = action if driver is None else np.asarray(driver(obs, new_episode), dtype=np.float32)
+        executed = np.clip(proposal + rng.normal(0.0, execute_noise, action.shape), -1, 1).astype(np.float32)
         recovering = np.zeros(env.num_envs, bool)
-        if recovery is not None:
-            executed, recovering = recovery(executed, obs, env.elapsed)
+        if recovery is not None:  # it judges the proposal, not the DART noise on it, as it will on the robot
+            executed, recovering = recovery(proposal, obs, env.elapsed, executed)
         next_obs, reward, terminated, truncated, info = env.step(executed)
         done = terminated | truncated
         final = next_obs.copy()

@@ -78,11 +78,14 @@ class ActorCritic:
         use_il = q_il >= q_rl
         return torch.where(use_il[:, None], il_action, action), use_il
 
-    def explore(self, seq: Tensor, valid: Tensor, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Executed actions with Gaussian exploration noise (clipped to [-1, 1]), and the IL-preferred mask."""
+    def explore(self, seq: Tensor, valid: Tensor, rng: np.random.Generator
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Executed actions with Gaussian exploration noise (clipped to [-1, 1]), the IL-preferred mask, and the
+        proposals before the noise."""
         action, use_il = self.propose(seq, valid)
         noise = rng.normal(0.0, self.config.exploration_noise, action.shape)
-        return np.clip(action.numpy() + noise, -1.0, 1.0).astype(np.float32), use_il.numpy()
+        proposal = action.numpy()
+        return np.clip(proposal + noise, -1.0, 1.0).astype(np.float32), use_il.numpy(), proposal
 
     # ------------------------------------------------------------------ learning
     @torch.no_grad()

@@ -169,5 +169,5 @@ def teaching_dwa(recovery: bool = True) -> DWAController:
     baseline, so a clone's small error is not a collision. ``recovery=False`` (``iltd3 train --recovery``):
     without its rotate recovery, whose timer a clone cannot see; the policy then carries one of its own.
     """
-    return DWAController(name="dwa-teacher", foresight=True, window=False, margin=0.2, clearance=1.0,
-                         recovery=recovery)
+    return DWAController(name="dwa-teacher" if recovery else "dwa-teacher-bare", foresight=True, window=False,
+                         margin=0.2, clearance=1.0, recovery=recovery)
