@@ -63,6 +63,10 @@ class RotateRecovery:
         self.limits = limits or ActionLimits()
         self.spec = spec or ObservationSpec()
         self._side_sign = np.sign(np.sin(sector_centers(self.spec.sectors)))  # +1 left of the heading, -1 right
+        # thresholds in normalised action units, so a call compares instead of converting (the robot's budget
+        # for a whole decision is 100 us)
+        self._standing_below = float(self.limits.to_normalized(self.config.stand_speed, 0.0)[0])
+        self._v_min = float(self.limits.to_normalized(self.limits.v_min, 0.0)[0])
         self._standing_since = np.full(num_envs, np.nan)
         self._recover_until = np.full(num_envs, -np.inf)
         self._turn = np.ones(num_envs)
@@ -81,19 +85,20 @@ class RotateRecovery:
         ``executed``: what would be executed instead of the proposals where the rule does not act (training's
         noisy actions); default the proposals."""
         c = self.config
-        stamp = np.broadcast_to(np.asarray(stamp, dtype=np.float64), self._turn.shape)
-        v, _ = self.limits.to_si(proposals)
-        standing = v < c.stand_speed
-        self._standing_since = np.where(standing, np.where(np.isnan(self._standing_since), stamp,
-                                                           self._standing_since), np.nan)
-        idle = stamp >= self._recover_until - TIME_TOLERANCE
-        start = standing & idle & (stamp - self._standing_since >= c.stuck_time - TIME_TOLERANCE)
-        ranges = np.minimum(obs[:, :self.spec.sectors] * self.spec.max_range, c.side_range)
-        side = np.sign(ranges @ self._side_sign + 1e-9)
-        self._turn = np.where(start, side, self._turn)
-        self._recover_until = np.where(start, stamp + c.recovery_time, self._recover_until)
+        stamp = np.asarray(stamp, dtype=np.float64)
+        standing = proposals[:, 0] < self._standing_below
+        since = self._standing_since
+        self._standing_since = np.where(standing, np.fmin(since, stamp), np.nan)  # fmin: NaN (not standing) -> now
+        start = standing & (stamp >= self._recover_until - TIME_TOLERANCE) & (
+            stamp - self._standing_since >= c.stuck_time - TIME_TOLERANCE)
+        if start.any():
+            ranges = np.minimum(obs[start, :self.spec.sectors] * self.spec.max_range, c.side_range)
+            self._turn[start] = np.sign(ranges @ self._side_sign + 1e-9)
+            self._recover_until[start] = (np.broadcast_to(stamp, start.shape)[start] + c.recovery_time)
         active = stamp < self._recover_until - TIME_TOLERANCE
-        self._standing_since[active] = np.nan
         executed = np.array(proposals if executed is None else executed, dtype=np.float32, copy=True)
-        executed[active] = self.limits.to_normalized(self.limits.v_min, self._turn[active] * self.limits.w_max)
+        if active.any():
+            self._standing_since[active] = np.nan
+            executed[active, 0] = self._v_min
+            executed[active, 1] = self._turn[active]  # w = turn * w_max, normalised
         return executed, active

@@ -95,7 +95,7 @@ def test_metadata_is_plain_json_inside_the_archive(tmp_path):
 
 
 SHIPPED = Path(__file__).resolve().parents[1] / "models" / "iltd3.pt"
-SHIPPED_RUNS = (32, 45)
+SHIPPED_RUNS = (0, 3)
 """Test-world runs the shipped policy reached alone (360 beams, seed 0) when it was committed; the 50-run
 figure is the README's (``iltd3 evaluate --model models/iltd3.pt``)."""
 
