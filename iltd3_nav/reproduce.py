@@ -180,6 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--num-envs", type=int, default=RunConfig.num_envs)
     parser.add_argument("--teacher", choices=TEACHERS, default=RunConfig.teacher,
                         help="who labels IL's demonstrations (see `iltd3 train --help`)")
+    parser.add_argument("--recovery", action="store_true",
+                        help="policies carry the rotate recovery (see `iltd3 train --help`)")
     parser.add_argument("--bc-mode-width", type=float, default=AgentConfig.bc_mode_width,
                         help="IL and IL-TD3's cloning loss: 0 the paper's MSE, > 0 mode-seeking "
                              "(see `iltd3 train --help`)")
@@ -203,7 +205,8 @@ def main(argv: list[str]) -> int:
 
     started, revision = time.monotonic(), git_revision()  # the code that runs, not what HEAD is at the end
     run = RunConfig(episodes=args.episodes, num_envs=args.num_envs, demo_steps=args.demo_steps,
-                    dagger_rounds=args.dagger_rounds, teacher=args.teacher, max_minutes=args.max_minutes)
+                    dagger_rounds=args.dagger_rounds, teacher=args.teacher, recovery=args.recovery,
+                    max_minutes=args.max_minutes)
     agent = AgentConfig(bc_mode_width=args.bc_mode_width)
     args.out.mkdir(parents=True, exist_ok=True)
     world = load_world("test")
@@ -232,7 +235,7 @@ def main(argv: list[str]) -> int:
     reward_curves(args.runs, [a for a in args.algos if a != "il"], args.seeds, args.out / "reward_curves.png")
     settings = {"command": "iltd3 reproduce " + shlex.join(argv), "seeds": args.seeds, "episodes": args.episodes,
                 "demo_steps": args.demo_steps, "dagger_rounds": args.dagger_rounds, "num_envs": args.num_envs,
-                "teacher": args.teacher, "bc_mode_width": args.bc_mode_width,
+                "teacher": args.teacher, "recovery": args.recovery, "bc_mode_width": args.bc_mode_width,
                 "max_minutes_per_run": args.max_minutes, "eval_episodes": args.eval_episodes, "beams": args.beams,
                 "wall_clock_s": round(time.monotonic() - started, 1), "git_revision": revision,
                 "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, 1 torch thread",

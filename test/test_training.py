@@ -240,7 +240,7 @@ def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_
     argv = ["--algos", "il", "td3", "--seeds", "0", "1", "--episodes", "2", "--demo-steps", "15",
             "--dagger-rounds", "0", "--num-envs", "2", "--eval-episodes", "2", "--beams", "72",
             "--baselines", "dwa", "--runs", str(tmp_path / "runs"), "--out", str(out), "--no-progress",
-            "--bc-mode-width", "0.3", "--teacher", "dwa"]
+            "--bc-mode-width", "0.3", "--recovery", "--teacher", "dwa"]
     assert reproduce_main(argv) == 0
     table = json.loads((out / "table2.json").read_text())
     assert [r["method"] for r in table["rows"]] == ["il", "td3", "dwa"]
@@ -249,9 +249,10 @@ def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_
     assert all(s["episodes"] == 2 for s in td3["per_seed"])
     assert table["settings"]["seeds"] == [0, 1] and table["settings"]["wall_clock_s"] > 0
     assert table["settings"]["bc_mode_width"] == 0.3 and table["settings"]["teacher"] == "dwa"
+    assert table["settings"]["recovery"] is True
     checkpoint = load_checkpoint(tmp_path / "runs" / "il-s0" / "checkpoint.pt")
     assert checkpoint["agent_config"]["bc_mode_width"] == 0.3 and checkpoint["agent_config"]["algorithm"] == "il"
-    assert checkpoint["run"]["teacher"] == "dwa"
+    assert checkpoint["run"]["teacher"] == "dwa" and checkpoint["run"]["recovery"] is True
     md = (out / "table2.md").read_text()
     assert "| TD3 | 2 |" in md and "DWA" in md and "iltd3 reproduce --algos il td3" in md
     for name in ("reward_curves.png", "trajectories_il.png", "trajectories_td3.png", "trajectories_dwa.png"):
