@@ -90,21 +90,22 @@ def make_env(world: str, run: RunConfig, seed: int):
                      randomization=training_randomization() if run.randomize else None)
 
 
-TEACHERS = {"planner": "teacher", "dwa": "dwa-teacher"}
-"""``--teacher`` choices and the evaluation baseline each one is: the privileged planner configured to teach
-(``iltd3_nav.sim.expert.teaching_expert`` says why not the default expert), or DWA told where the discs will be
-(``iltd3_nav.sim.dwa.teaching_dwa`` says why)."""
+TEACHERS = {"planner": ("teacher", "teacher"), "dwa": ("dwa-teacher", "dwa-teacher-bare")}
+"""``--teacher`` choices and the evaluation baselines each one is, with its own recovery and without (for a policy
+that carries one): the privileged planner configured to teach (``iltd3_nav.sim.expert.teaching_expert`` says why
+not the default expert; it has no recovery), or DWA told where the discs will be (``iltd3_nav.sim.dwa.teaching_dwa``
+says why)."""
 
 
 def make_teacher(name: str, own_recovery: bool = True):
     """The demonstrator and DAgger labeller ``name`` (a key of ``TEACHERS``), an evaluation Controller;
-    ``own_recovery=False`` for a policy that carries its own (``RunConfig.recovery``): the DWA teacher's is then
-    off (the planner has none)."""
+    ``own_recovery=False`` for a policy that carries its own (``RunConfig.recovery``)."""
     from iltd3_nav.evaluation import make_controller
 
     if name not in TEACHERS:
         raise ValueError(f"unknown teacher {name!r}: use one of {', '.join(TEACHERS)}")
-    return make_controller(f"{TEACHERS[name]}-bare" if name == "dwa" and not own_recovery else TEACHERS[name])
+    with_own, without = TEACHERS[name]
+    return make_controller(with_own if own_recovery else without)
 
 
 def make_recovery(run: RunConfig):
@@ -197,7 +198,7 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
     recorded: list[Demonstrations] = []
     actor: Actor | None = None
     network = il_network(agent)
-    windows: list[tuple[np.ndarray, np.ndarray]] = []  # per recorded part, computed once for every later round
+    pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # per recorded part: its cloned pairs, computed once
 
     def fit(seq: np.ndarray, valid: np.ndarray, actions: np.ndarray) -> tuple[Actor, list[float]]:
         return train_bc(seq, actions, agent, seed=run.seed, progress=progress, network=network, valid=valid)
@@ -217,11 +218,10 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
                 execute_noise=run.execute_noise if actor is None else 0.0, seed=seed, progress=progress,
                 recovery=make_recovery(run))
             recorded.append(demos)
-            keep = demos.cloned()
-            windows.append(tuple(part[keep] for part in demos.windows(network.history)))
+            pairs.append(demos.cloned_pairs(network.history))
             outcomes += demos.outcomes
-        seq, valid = (np.concatenate(part) for part in zip(*windows, strict=True))
-        actor, round_losses = fit(seq, valid, np.concatenate([d.labels()[d.cloned()] for d in recorded]))
+        seq, valid, labels = (np.concatenate(part) for part in zip(*pairs, strict=True))
+        actor, round_losses = fit(seq, valid, labels)
         losses += [(round_, epoch, loss) for epoch, loss in enumerate(round_losses)]
         rounds.append({"round": round_, "driver": "teacher" if round_ == 0 else "clone",
                        "pairs": len(seq), "recovery_pairs": int(sum((~d.cloned()).sum() for d in recorded)),
@@ -320,12 +320,10 @@ class Trainer:
 
     def _warm_start(self, demonstrations: list[Demonstrations]) -> None:
         """IL-TD3's warm start: clone the TD3-LSTM actor on the demonstrations' windows, fill the buffer."""
-        keep = [d.cloned() for d in demonstrations]
-        windows = [d.windows(self.agent.window) for d in demonstrations]
-        actor, losses = train_bc(np.concatenate([w[0][k] for w, k in zip(windows, keep, strict=True)]),
-                                 np.concatenate([d.labels()[k] for d, k in zip(demonstrations, keep, strict=True)]),
-                                 self.agent, seed=self.run.seed, progress=self.progress, network=self.nets["actor"],
-                                 valid=np.concatenate([w[1][k] for w, k in zip(windows, keep, strict=True)]))
+        seq, valid, labels = (np.concatenate(part) for part in zip(
+            *(d.cloned_pairs(self.agent.window) for d in demonstrations), strict=True))
+        actor, losses = train_bc(seq, labels, self.agent, seed=self.run.seed, progress=self.progress,
+                                 network=self.nets["actor"], valid=valid)
         self.learner.warm_start(actor)
         for demos in demonstrations:
             demos.fill(self.buffer)

@@ -61,6 +61,12 @@ class Demonstrations:
             return np.ones(self.action.shape[0] * self.action.shape[1], bool)
         return ~self.recovering.reshape(-1)
 
+    def cloned_pairs(self, history: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The windows (N', H, D), their mask (N', H) and the labels (N', 2) of the pairs to clone."""
+        keep = self.cloned()
+        seq, valid = self.windows(history)
+        return seq[keep], valid[keep], self.labels()[keep]
+
     def windows(self, history: int) -> tuple[np.ndarray, np.ndarray]:
         """Each pair's window of the last ``history`` states (N, H, D) and its mask (N, H), in ``labels`` order:
         the windows the replay buffer rebuilds (the runtime and ``HistoryWindow`` mask the same way), so an LSTM
