@@ -38,13 +38,22 @@ PROPOSERS = {"il": ("il_actor",), "ddpg": ("actor",), "td3": ("actor",), "td3-ls
 """Which trained actors propose actions in the exported policy, in order; only il-td3 adds a selecting critic."""
 
 
-def git_revision() -> str:
-    """HEAD of the repository this file lives in, with ``-dirty`` for uncommitted changes; ``unknown`` outside git."""
-    repo = Path(__file__).resolve().parents[1]
+OUTPUT_DIRS = ("results",)
+"""Tracked folders that only commands write (``iltd3 reproduce`` fills ``results/`` while it runs): changes there
+do not make the code dirty."""
+
+
+PACKAGE_REPO = Path(__file__).resolve().parents[1]
+
+
+def git_revision(repo: Path = PACKAGE_REPO) -> str:
+    """HEAD of ``repo`` (this package's repository), with ``-dirty`` for uncommitted changes outside
+    ``OUTPUT_DIRS``; ``unknown`` outside git."""
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True,
                               check=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo,
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                *(f":(exclude){folder}" for folder in OUTPUT_DIRS)], cwd=repo,
                                capture_output=True, text=True, check=True, timeout=10).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"

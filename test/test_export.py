@@ -1,6 +1,7 @@
 """Export: one self-describing TorchScript file that reproduces the trained networks' decisions exactly."""
 
 import json
+import subprocess
 import zipfile
 from pathlib import Path
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from iltd3_nav.export import ALGORITHMS, FORMAT_VERSION, export_policy, export_random_policy
+from iltd3_nav.export import ALGORITHMS, FORMAT_VERSION, export_policy, export_random_policy, git_revision
 from iltd3_nav.models import Actor, Critic, NetworkConfig
 from iltd3_nav.runtime import NavigationPolicy
 
@@ -92,6 +93,26 @@ def test_metadata_is_plain_json_inside_the_archive(tmp_path):
         name = next(n for n in archive.namelist() if n.endswith("extra/metadata.json"))
         meta = json.loads(archive.read(name))
     assert meta["proposers"] == ["il_actor", "actor"] and meta["selection"] == "highest Q1"
+
+
+def test_git_revision_is_dirty_for_code_changes_not_for_what_commands_write(tmp_path, monkeypatch):
+    monkeypatch.setenv("GIT_CEILING_DIRECTORIES", str(tmp_path.parent))  # even if the temp dir is inside a repo
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True, text=True).stdout
+
+    assert git_revision(tmp_path) == "unknown"
+    git("init", "-q")
+    (tmp_path / "results").mkdir()
+    for name in ("code.py", "results/table2.md"):
+        (tmp_path / name).write_text("committed\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "start")
+    head = git("rev-parse", "HEAD").strip()
+    (tmp_path / "results" / "table2.md").write_text("a reproduce run wrote this\n")
+    assert git_revision(tmp_path) == head
+    (tmp_path / "code.py").write_text("edited\n")
+    assert git_revision(tmp_path) == head + "-dirty"
 
 
 SHIPPED = Path(__file__).resolve().parents[1] / "models" / "iltd3.pt"
