@@ -86,15 +86,14 @@ class PolicyController:
 
         self.path = Path(path)
         try:
-            self._load = NavigationPolicy.load
-            self._load(self.path)
+            self.policy = NavigationPolicy.load(self.path)
         except ModelError as exc:
             raise EvaluationError(str(exc)) from None
         self.name = self.path.name
         self.policies: list = []
 
     def reset(self, env: VecNavEnv) -> None:
-        self.policies = [self._load(self.path) for _ in range(env.num_envs)]
+        self.policies = [self.policy.copy() for _ in range(env.num_envs)]
 
     def act(self, obs: np.ndarray, env: VecNavEnv) -> np.ndarray:
         actions = np.zeros((env.num_envs, 2))

@@ -14,6 +14,7 @@ about 100 us per IL-TD3 decision, which is the whole ``act`` budget.
 
 from __future__ import annotations
 
+import copy
 import itertools
 import json
 import math
@@ -325,6 +326,15 @@ class NavigationPolicy:
             raise ModelError(f"{path}: model does not run with its metadata ({error})") from error
         policy.reset()
         return policy
+
+    def copy(self) -> NavigationPolicy:
+        """A policy for another robot: the same decision step (its weights are read-only), its own history and
+        rule. Loading the file again costs a TorchScript load and the numpy step's check (~30-90 ms)."""
+        other = copy.copy(self)
+        if self.recovery is not None:
+            other.recovery = RotateRecovery(1, self.recovery.config, self.limits, self.spec)
+        other.reset()
+        return other
 
     def reset(self) -> None:
         """Forget the history (new goal, new episode)."""

@@ -74,6 +74,31 @@ def test_reset_and_a_backward_clock_jump_restart_the_history(policy, networks):
     np.testing.assert_allclose([policy.decide(o, 0.1 * i) for i, o in enumerate(obs)], first, atol=1e-6)
 
 
+def test_copies_share_the_model_but_not_the_history_or_the_rule(tmp_path):
+    from iltd3_nav.recovery import RecoveryConfig
+
+    # every proposal counts as standing, so each robot's rule turns 0.9 s after that robot's first scan
+    path = export_random_policy(tmp_path / "r.pt", recovery=RecoveryConfig(stand_speed=1.0, recovery_time=0.5))
+    streams = observations(30, seed=7), observations(26, seed=8)
+    alone = []
+    for obs in streams:  # each stream through its own freshly loaded policy
+        fresh = NavigationPolicy.load(path)
+        alone.append([(fresh.decide(o, 0.1 * i), fresh.recovering) for i, o in enumerate(obs)])
+    assert any(r for _, r in alone[0]), "the test needs the rule to act"
+    first = NavigationPolicy.load(path)
+    first.decide(streams[1][0], 0.0)  # a history of its own before the copy: the copy starts empty
+    pair = first.copy(), first
+    pair[1].reset()
+    together = [[], []]
+    for i in range(30):  # interleaved; the second robot starts 0.4 s later (a shared rule would run on one clock)
+        together[0].append((pair[0].decide(streams[0][i], 0.1 * i), pair[0].recovering))
+        if i >= 4:
+            together[1].append((pair[1].decide(streams[1][i - 4], 0.1 * i), pair[1].recovering))
+    for got, expected in zip(together, alone, strict=True):
+        np.testing.assert_array_equal([a for a, _ in got], [a for a, _ in expected])
+        assert [r for _, r in got] == [r for _, r in expected]
+
+
 def test_act_maps_a_raw_scan_to_si_commands_within_limits(tmp_path):
     policy = NavigationPolicy.load(export_random_policy(tmp_path / "p.pt"))
     ranges = np.full(1800, np.inf)
