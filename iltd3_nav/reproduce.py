@@ -49,10 +49,10 @@ IMITATION = ("demo_steps", "execute_noise", "dagger_rounds", "teacher", "bags", 
 """Settings only il and il-td3 use: ddpg, td3 and td3-lstm runs are reused whatever they say."""
 
 
-def check_reusable(checkpoint: Path, run: RunConfig, agent: AgentConfig) -> None:
-    """Raise ValueError naming every setting in which the run at ``checkpoint`` differs from the one asked for,
-    so a table never reports a run trained by other settings (another teacher, loss, or more episodes)."""
-    stored = load_checkpoint(checkpoint)
+def check_reusable(checkpoint: Path, stored: dict, run: RunConfig, agent: AgentConfig) -> None:
+    """Raise ValueError naming every setting in which the run ``stored`` (loaded from ``checkpoint``) differs from
+    the one asked for, so a table never reports a run trained by other settings (another teacher, loss, or more
+    episodes)."""
     had = {**RunConfig.from_dict(stored["run"]).to_dict(), **AgentConfig.from_dict(stored["agent_config"]).to_dict()}
     wanted = {**run.to_dict(), **agent.to_dict()}
     ignored = RESUMABLE + (IMITATION if run.algorithm not in ("il", "il-td3") else ())
@@ -70,10 +70,11 @@ def train_run(algorithm: str, seed: int, run_dir: Path, run: RunConfig, agent: A
     its checkpoint as model.pt. A run folder trained with other settings is refused (``check_reusable``)."""
     config = RunConfig.from_dict({**run.to_dict(), "algorithm": algorithm, "seed": seed})
     agent = AgentConfig.from_dict({**agent.to_dict(), "algorithm": algorithm})
-    if (run_dir / CHECKPOINT_NAME).is_file():
-        check_reusable(run_dir / CHECKPOINT_NAME, config, agent)
+    if (checkpoint := run_dir / CHECKPOINT_NAME).is_file():
+        stored = load_checkpoint(checkpoint)  # once: it holds the replay buffer
+        check_reusable(checkpoint, stored, config, agent)
         trainer = Trainer.resume(run_dir, episodes=run.episodes, progress=progress, tensorboard=False,
-                                 max_minutes=run.max_minutes or None)
+                                 max_minutes=run.max_minutes or None, checkpoint=stored)
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
         trainer = Trainer(config, agent, run_dir, progress=progress, tensorboard=False)

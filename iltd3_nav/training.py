@@ -272,8 +272,9 @@ class Trainer:
 
     @classmethod
     def resume(cls, out: Path, *, episodes: int | None, progress: bool, tensorboard: bool,
-               max_minutes: float | None = None) -> Trainer:
-        ckpt = load_checkpoint(out / CHECKPOINT_NAME)
+               max_minutes: float | None = None, checkpoint: dict | None = None) -> Trainer:
+        """Continue the run in ``out`` from its checkpoint (``checkpoint``: that file, already loaded)."""
+        ckpt = checkpoint if checkpoint is not None else load_checkpoint(out / CHECKPOINT_NAME)
         run = RunConfig.from_dict(ckpt["run"])
         overrides = {"episodes": episodes, "max_minutes": max_minutes}
         run = RunConfig.from_dict({**run.to_dict(), **{k: v for k, v in overrides.items() if v is not None}})
