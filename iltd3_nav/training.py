@@ -507,6 +507,10 @@ def main(argv: list[str]) -> int:
     if args.recovery and args.bags:
         parser.error("--recovery cannot be used with --bags: the rule must ride along while the demonstrations are "
                      "recorded, and a bag's pairs include its driver's own recoveries")
+    if args.critic_warmup != AgentConfig().critic_warmup and (args.algo != "il-td3" or args.bags
+                                                              or not args.warm_start):
+        parser.error("--critic-warmup holds IL-TD3's warm-started actor; this run has no warm start (it needs "
+                     "--algo il-td3 with simulator demonstrations: no --bags, no --no-warm-start)")
     torch.set_num_threads(1)
     out: Path = args.out
     try:

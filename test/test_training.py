@@ -229,6 +229,10 @@ def test_user_mistakes_get_messages_not_tracebacks(tmp_path, capsys):
     assert "unknown world 'train-9'" in capsys.readouterr().err and not (tmp_path / "typo").exists()
     assert train_main(["--algo", "td3", "--il-lstm", "--out", str(tmp_path / "td3"), *TOY]) == 1
     assert "td3 has none" in capsys.readouterr().err
+    for no_warm_start in (["--no-warm-start"], ["--bags", "x.npz"], ["--algo", "td3"]):
+        with pytest.raises(SystemExit):
+            train_main(["--critic-warmup", "100", *no_warm_start, "--out", str(tmp_path / "warmup")])
+        assert "has no warm start" in capsys.readouterr().err
 
 
 @pytest.mark.slow
