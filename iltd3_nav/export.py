@@ -39,10 +39,8 @@ PROPOSERS = {"il": ("il_actor",), "ddpg": ("actor",), "td3": ("actor",), "td3-ls
 
 
 OUTPUT_DIRS = ("results",)
-"""Tracked folders that only commands write (``iltd3 reproduce`` fills ``results/`` while it runs): changes there
-do not make the code dirty."""
-
-
+"""Tracked folders that only commands write (``iltd3 reproduce`` fills ``results/``, its default ``--out``, while it
+runs): changes there do not make the code dirty. Another tracked ``--out`` folder still does."""
 PACKAGE_REPO = Path(__file__).resolve().parents[1]
 
 

@@ -328,16 +328,18 @@ class NavigationPolicy:
         return policy
 
     def copy(self) -> NavigationPolicy:
-        """A policy for another robot: the same decision step (its weights are read-only), its own history and
-        rule. Loading the file again costs a TorchScript load and the numpy step's check (~30-90 ms)."""
+        """A policy for another robot: the same decision step (both engines' steps never write to their weights
+        or to the states passed in), its own history and rule. Loading the file again costs a TorchScript load and
+        the numpy step's check (~30-90 ms)."""
         other = copy.copy(self)
-        if self.recovery is not None:
+        if self.recovery is not None:  # the rule keeps its timers in place: each robot needs its own
             other.recovery = RotateRecovery(1, self.recovery.config, self.limits, self.spec)
         other.reset()
         return other
 
     def reset(self) -> None:
-        """Forget the history (new goal, new episode)."""
+        """Forget the history (new goal, new episode). Every per-robot attribute is rebound here, never changed in
+        place, which is what lets ``copy`` share the rest."""
         self._base = self._decision.initial_state()  # LSTM states before the open step
         self._committed: np.ndarray | None = None  # states after the open step with its opening scan
         self._step = -1  # index of the open step; -1: nothing seen yet
@@ -358,7 +360,7 @@ class NavigationPolicy:
 
     def decide(self, obs: np.ndarray, stamp: float) -> np.ndarray:
         """Normalised action in [-1, 1]^2 for a normalised observation (spec.size,) taken at ``stamp`` (s)."""
-        x = np.ascontiguousarray(obs, dtype=np.float32)
+        x = np.array(obs, dtype=np.float32)  # a copy: it may be held as the last scan over skipped boundaries
         crossed = self._crossed(stamp)
         if crossed and self._committed is not None:
             # Close the open step with its opening scan, hold the last scan over skipped boundaries

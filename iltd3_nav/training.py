@@ -427,8 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=run.seed, help="seed of envs, networks and noise")
     parser.add_argument("--out", type=Path, required=True, help="run folder, e.g. runs/iltd3")
     parser.add_argument("--resume", action="store_true",
-                        help="continue the run in --out from its checkpoint (its stored settings win; "
-                             "--episodes may extend it)")
+                        help="continue the run in --out from its checkpoint with the settings it was started "
+                             "with (only --episodes, --max-minutes, --no-progress, --no-tensorboard may be given)")
     parser.add_argument("--num-envs", type=int, default=run.num_envs, help="vectorised envs stepped together")
     parser.add_argument("--beams", type=int, default=run.beams, help="lidar beams when not randomised")
     parser.add_argument("--no-randomize", dest="randomize", action="store_false",
@@ -501,14 +501,29 @@ def checked_worlds(worlds: list[str]) -> tuple[str, ...]:
     return tuple(w if w in WORLD_NAMES else str(Path(w).resolve()) for w in worlds)
 
 
+RESUME_FLAGS = {"resume", "out", "episodes", "max_minutes", "progress", "tensorboard"}
+"""What ``--resume`` may be given: a resumed run keeps every other setting it was started with."""
+
+
+def given_flags(argv: list[str]) -> set[str]:
+    """The destinations of the flags ``argv`` gives explicitly (a default value typed out counts as given)."""
+    probe = build_parser()
+    for action in probe._actions:  # argparse's own way to leave an unseen flag out of the namespace
+        action.default = argparse.SUPPRESS
+    return set(vars(probe.parse_args(argv)))
+
+
 def main(argv: list[str]) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    given = given_flags(argv)
+    if args.resume and (ignored := sorted(given - RESUME_FLAGS)):
+        parser.error(f"--resume continues the run with the settings it was started with; "
+                     f"drop {', '.join('--' + name.replace('_', '-') for name in ignored)}")
     if args.recovery and args.bags:
         parser.error("--recovery cannot be used with --bags: the rule must ride along while the demonstrations are "
                      "recorded, and a bag's pairs include its driver's own recoveries")
-    if args.critic_warmup != AgentConfig().critic_warmup and (args.algo != "il-td3" or args.bags
-                                                              or not args.warm_start):
+    if "critic_warmup" in given and (args.algo != "il-td3" or args.bags or not args.warm_start):
         parser.error("--critic-warmup holds IL-TD3's warm-started actor; this run has no warm start (it needs "
                      "--algo il-td3 with simulator demonstrations: no --bags, no --no-warm-start)")
     torch.set_num_threads(1)
@@ -518,8 +533,9 @@ def main(argv: list[str]) -> int:
             if not (out / CHECKPOINT_NAME).is_file():
                 print(f"iltd3 train: --resume: {out / CHECKPOINT_NAME} does not exist", file=sys.stderr)
                 return 2
-            trainer = Trainer.resume(out, episodes=args.episodes, progress=args.progress,
-                                     tensorboard=args.tensorboard, max_minutes=args.max_minutes or None)
+            trainer = Trainer.resume(out, episodes=args.episodes if "episodes" in given else None,
+                                     progress=args.progress, tensorboard=args.tensorboard,
+                                     max_minutes=args.max_minutes if "max_minutes" in given else None)
         else:
             if (out / CHECKPOINT_NAME).exists():
                 print(f"iltd3 train: {out} already holds a run; use --resume or another --out", file=sys.stderr)

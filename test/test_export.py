@@ -97,6 +97,8 @@ def test_metadata_is_plain_json_inside_the_archive(tmp_path):
 
 def test_git_revision_is_dirty_for_code_changes_not_for_what_commands_write(tmp_path, monkeypatch):
     monkeypatch.setenv("GIT_CEILING_DIRECTORIES", str(tmp_path.parent))  # even if the temp dir is inside a repo
+    for variable in ("GIT_DIR", "GIT_WORK_TREE", "GIT_INDEX_FILE"):  # as a git hook running the tests sets them
+        monkeypatch.delenv(variable, raising=False)
 
     def git(*args: str) -> str:
         return subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True, text=True).stdout
@@ -107,7 +109,7 @@ def test_git_revision_is_dirty_for_code_changes_not_for_what_commands_write(tmp_
     for name in ("code.py", "results/table2.md"):
         (tmp_path / name).write_text("committed\n")
     git("add", ".")
-    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "start")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false", "commit", "-q", "-m", "start")
     head = git("rev-parse", "HEAD").strip()
     (tmp_path / "results" / "table2.md").write_text("a reproduce run wrote this\n")
     assert git_revision(tmp_path) == head

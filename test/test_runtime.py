@@ -88,6 +88,7 @@ def test_copies_share_the_model_but_not_the_history_or_the_rule(tmp_path):
     first = NavigationPolicy.load(path)
     first.decide(streams[1][0], 0.0)  # a history of its own before the copy: the copy starts empty
     pair = first.copy(), first
+    assert pair[0]._decision is first._decision, "a copy shares the loaded step rather than loading again"
     pair[1].reset()
     together = [[], []]
     for i in range(30):  # interleaved; the second robot starts 0.4 s later (a shared rule would run on one clock)

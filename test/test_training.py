@@ -46,6 +46,8 @@ def test_il_td3_trains_switches_worlds_resumes_and_exports(tmp_path):
     resumed = rows(run)
     assert len(resumed) >= 5 and resumed[4]["world"] == "train-3"
     assert int(resumed[-1]["env_steps"]) > int(first[-1]["env_steps"])
+    assert train_main(["--resume", "--out", str(run), "--no-progress", "--no-tensorboard"]) == 0
+    assert rows(run) == resumed, "without --episodes a resumed run keeps its own target (5), not the default 1000"
 
     model = tmp_path / "m.pt"
     assert export_main([str(run), "-o", str(model)]) == 0
@@ -233,6 +235,11 @@ def test_user_mistakes_get_messages_not_tracebacks(tmp_path, capsys):
         with pytest.raises(SystemExit):
             train_main(["--critic-warmup", "100", *no_warm_start, "--out", str(tmp_path / "warmup")])
         assert "has no warm start" in capsys.readouterr().err
+    assert train_main(["--critic-warmup", "100", "--worlds", "train-9", "--out", str(tmp_path / "warm")]) == 1
+    assert "unknown world" in capsys.readouterr().err, "il-td3 from the simulator takes --critic-warmup"
+    with pytest.raises(SystemExit):
+        train_main(["--resume", "--lr", "1e-3", "--num-envs", "4", "--out", str(tmp_path / "nothing")])
+    assert "drop --lr, --num-envs" in capsys.readouterr().err
 
 
 @pytest.mark.slow
