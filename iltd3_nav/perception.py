@@ -59,6 +59,27 @@ def sector_centers(sectors: int = DEFAULT_SECTORS) -> np.ndarray:
     return -math.pi + (np.arange(sectors) + 0.5) * width
 
 
+def sector_index(bearings: np.ndarray, sectors: int) -> np.ndarray:
+    """The sector each bearing (rad, any range) falls in, in sector order."""
+    position = np.mod(bearings + math.pi, 2.0 * math.pi) * (sectors / (2.0 * math.pi))
+    # Beams exactly on a boundary (a 1-degree lidar has one every 10 degrees) must not flip sides with
+    # rounding noise: snap them onto the boundary, so they belong to the sector that starts there.
+    nearest = np.round(position)
+    position = np.where(np.abs(position - nearest) < BOUNDARY_TOLERANCE, nearest, position)
+    return np.floor(position).astype(np.int64) % sectors
+
+
+@lru_cache(maxsize=64)
+def beam_directions(beams: int, angle_min: float, angle_increment: float,
+                    yaw_offset: float) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of each beam's bearing in the robot frame; cached because a lidar's geometry is fixed."""
+    bearings = angle_min + np.arange(beams) * angle_increment + yaw_offset
+    cos, sin = np.cos(bearings), np.sin(bearings)
+    cos.setflags(write=False)
+    sin.setflags(write=False)
+    return cos, sin
+
+
 @lru_cache(maxsize=64)
 def _sector_layout(
     beams: int, angle_min: float, angle_increment: float, yaw_offset: float, sectors: int
@@ -68,13 +89,7 @@ def _sector_layout(
     Cached: a lidar's geometry does not change between scans, so the simulator and the robot pay for the
     binning once and each scan costs one gather plus one ``np.minimum.reduceat``.
     """
-    bearings = angle_min + np.arange(beams) * angle_increment + yaw_offset
-    position = np.mod(bearings + math.pi, 2.0 * math.pi) * (sectors / (2.0 * math.pi))
-    # Beams exactly on a boundary (a 1-degree lidar has one every 10 degrees) must not flip sides with
-    # rounding noise: snap them onto the boundary, so they belong to the sector that starts there.
-    nearest = np.round(position)
-    position = np.where(np.abs(position - nearest) < BOUNDARY_TOLERANCE, nearest, position)
-    index = np.floor(position).astype(np.int64) % sectors
+    index = sector_index(angle_min + np.arange(beams) * angle_increment + yaw_offset, sectors)
     order = np.argsort(index, kind="stable")
     covered, starts = np.unique(index[order], return_index=True)
     for array in (order, starts, covered):
@@ -140,6 +155,7 @@ def abstract_scan(
     sectors: int = DEFAULT_SECTORS,
     max_range: float | None = None,
     yaw_offset: float = 0.0,
+    lidar_x_offset: float = 0.0,
     zero_means: ZeroMeaning = "invalid",
     above_max_means: AboveMaxMeaning = "no_return",
     uncovered_value: float | None = None,
@@ -149,6 +165,8 @@ def abstract_scan(
 
     ``ranges`` has shape ``(..., beams)``; the result has shape ``(..., sectors)`` (a leading batch axis
     serves the simulator). See the module docstring for sector order and range encodings.
+    ``lidar_x_offset``: m the lidar sits ahead of the base centre (negative: behind); the sectors are then
+    seen from the base centre, as the simulator's lidar sees them (``_base_frame_minima``).
     Raises ``ScanError`` when the scan's geometry is unusable.
     """
     r = np.asarray(ranges)
@@ -156,14 +174,20 @@ def abstract_scan(
     range_min, range_max = float(range_min), float(range_max)
     _check_geometry(r.shape[-1] if r.ndim else 0, float(angle_min), float(angle_increment),
                     range_min, range_max, max_range, sectors)
+    if not math.isfinite(lidar_x_offset):
+        raise ScanError(f"bad lidar_x_offset={lidar_x_offset}")
     uncovered = max_range if uncovered_value is None else float(uncovered_value)
     invalid = min(range_min, max_range) if invalid_value is None else float(invalid_value)
+    distances = classify_ranges(
+        r, range_min, range_max, max_range, zero_means=zero_means, above_max_means=above_max_means
+    )
+    if lidar_x_offset != 0.0:
+        cos, sin = beam_directions(r.shape[-1], float(angle_min), float(angle_increment), float(yaw_offset))
+        out = _base_frame_minima(distances, cos, sin, float(lidar_x_offset), sectors, max_range, uncovered, invalid)
+        return out.clip(0.0, max_range, out=out)
 
     order, starts, covered = _sector_layout(
         r.shape[-1], float(angle_min), float(angle_increment), float(yaw_offset), sectors
-    )
-    distances = classify_ranges(
-        r, range_min, range_max, max_range, zero_means=zero_means, above_max_means=above_max_means
     )
     grouped = distances if order is None else distances[..., order]
     minima = np.minimum.reduceat(grouped, starts, axis=-1)
@@ -171,6 +195,30 @@ def abstract_scan(
     out = np.full((*r.shape[:-1], sectors), uncovered, dtype=np.float64)
     out[..., covered] = minima
     return out.clip(0.0, max_range, out=out)  # np.clip's own method, without its Python wrapper
+
+
+def _base_frame_minima(distances: np.ndarray, cos: np.ndarray, sin: np.ndarray, lidar_x_offset: float,
+                       sectors: int, max_range: float, uncovered: float, invalid: float) -> np.ndarray:
+    """Sector minima of ``classify_ranges`` output (..., beams) as seen from the base centre, for a lidar
+    ``lidar_x_offset`` m ahead of it: each return is moved into the base frame and binned by its bearing from
+    there. A beam without a return (``max_range``) keeps its bearing and ``max_range``; an invalid one (inf)
+    marks its sector as covered and nothing else. Not cached like the centred case: the bearings depend on the
+    ranges."""
+    returned = distances < max_range
+    cos, sin = cos.astype(np.float32), sin.astype(np.float32)  # LaserScan's precision, as classify_ranges
+    x = np.where(returned, distances * cos + np.float32(lidar_x_offset), cos)
+    y = np.where(returned, distances * sin, sin)
+    seen = np.where(returned, np.hypot(x, y), distances)
+    rows = sector_index(np.arctan2(y, x).astype(np.float64), sectors).reshape(-1, distances.shape[-1])
+    rows += sectors * np.arange(len(rows))[:, None]  # one block of sectors per scan of the batch
+    order = np.argsort(rows, axis=None, kind="stable")  # grouped by sector, then one reduceat (as centred)
+    grouped = rows.ravel()[order]
+    starts = np.flatnonzero(np.diff(grouped, prepend=-1))
+    minima = np.minimum.reduceat(seen.ravel()[order], starts)
+    minima[np.isinf(minima)] = invalid
+    out = np.full(len(rows) * sectors, uncovered)
+    out[grouped[starts]] = minima
+    return out.reshape(*distances.shape[:-1], sectors)
 
 
 def goal_features(

@@ -393,13 +393,16 @@ class NavigationPolicy:
         stamp: float,
         *,
         yaw_offset: float = 0.0,
+        lidar_x_offset: float = 0.0,
         zero_means: ZeroMeaning = "invalid",
         above_max_means: AboveMaxMeaning = "no_return",
     ) -> tuple[float, float]:
-        """(v, w) in m/s and rad/s for one raw scan; ``pose`` = (x, y, yaw) and ``goal`` = (x, y) in one frame."""
+        """(v, w) in m/s and rad/s for one raw scan; ``pose`` = (x, y, yaw) and ``goal`` = (x, y) in one frame.
+        ``yaw_offset`` / ``lidar_x_offset``: the lidar's mounting (``perception.abstract_scan``)."""
         sectors = abstract_scan(ranges, angle_min, angle_increment, range_min, range_max,
                                 sectors=self.spec.sectors, max_range=self.spec.max_range, yaw_offset=yaw_offset,
-                                zero_means=zero_means, above_max_means=above_max_means)
+                                lidar_x_offset=lidar_x_offset, zero_means=zero_means,
+                                above_max_means=above_max_means)
         distance, angle = goal_features(pose[0], pose[1], pose[2], goal[0], goal[1])
         action = self.decide(normalize_observation(sectors, distance, angle, self.spec), float(stamp))
         v, w = self.limits.to_si(action)

@@ -22,11 +22,10 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
-from functools import lru_cache
 
 import numpy as np
 
-from iltd3_nav.perception import AboveMaxMeaning, ZeroMeaning, classify_ranges
+from iltd3_nav.perception import AboveMaxMeaning, ZeroMeaning, beam_directions, classify_ranges
 from iltd3_nav.sim.robot import ActionLimits
 
 REAR_HALF_ANGLE = math.radians(30.0)
@@ -160,17 +159,6 @@ def arc_clearance(x: np.ndarray, y: np.ndarray, v: float, w: float, half_width: 
     return nearest if nearest <= reach else math.inf
 
 
-@lru_cache(maxsize=16)
-def _beam_directions(beams: int, angle_min: float, angle_increment: float,
-                     yaw_offset: float) -> tuple[np.ndarray, np.ndarray]:
-    """cos and sin of each beam's bearing in the robot frame; cached because a lidar's geometry is fixed."""
-    bearings = angle_min + np.arange(beams) * angle_increment + yaw_offset
-    cos, sin = np.cos(bearings), np.sin(bearings)
-    cos.setflags(write=False)
-    sin.setflags(write=False)
-    return cos, sin
-
-
 def inspect_scan(
     ranges: np.ndarray,
     angle_min: float,
@@ -218,7 +206,7 @@ def inspect_scan(
     count = int(np.count_nonzero(usable))
     if count == 0:
         return ScanReport(0, 0.0, 0.0, False, "scan has no usable beams")
-    cos, sin = _beam_directions(r.size, float(angle_min), float(angle_increment), float(yaw_offset))
+    cos, sin = beam_directions(r.size, float(angle_min), float(angle_increment), float(yaw_offset))
     sees_behind = bool(np.any(cos[usable] <= -math.cos(REAR_HALF_ANGLE)))
     # A return is at most |lidar_x_offset| farther from the base centre than from the lidar: this cut keeps
     # every return within stop_distance + stop_half_width of the base centre (distances is inf where unusable).

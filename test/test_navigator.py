@@ -392,6 +392,20 @@ def test_period_mode_decides_at_the_model_control_period(ros_env, model, one_tor
     assert all(within_limits(m.linear.x, m.angular.z) for m in recorder.sent)
 
 
+def test_the_policy_gets_the_lidar_offset_as_the_e_stop_does(ros_env, model, one_torch_thread):
+    rclpy.init()
+    node, recorder = in_process_navigator(model, goal_x=50.0, goal_y=0.0, lidar_x_offset=0.2)
+    offsets, act = [], node.policy.act
+    node.policy.act = lambda *args, **kwargs: offsets.append(kwargs["lidar_x_offset"]) or act(*args, **kwargs)
+    try:
+        node.on_odom(odom_message())
+        node.on_scan(scan_message())
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+    assert offsets == [0.2] and len(recorder.sent) == 1
+
+
 # --- the node's handlers called in-process (no DDS) ------------------------------------------------------
 
 def test_history_time_is_the_scan_stamp_unless_unset_or_far_off():

@@ -190,17 +190,48 @@ hostile_values = st.one_of(
     max_range=st.none() | st.floats(0.2, 30.0),
     sectors=st.sampled_from([1, 8, 36, 72]),
     yaw_offset=st.floats(-7.0, 7.0),
+    lidar_x_offset=st.just(0.0) | st.floats(-0.5, 0.5),
 )
 def test_output_is_always_finite_bounded_and_shaped(
-    ranges, angle_min, increment, range_min, span, max_range, sectors, yaw_offset
+    ranges, angle_min, increment, range_min, span, max_range, sectors, yaw_offset, lidar_x_offset
 ) -> None:
     range_max = range_min + span
     out = abstract_scan(ranges, angle_min, increment, range_min, range_max, sectors=sectors,
-                        max_range=max_range, yaw_offset=yaw_offset)
+                        max_range=max_range, yaw_offset=yaw_offset, lidar_x_offset=lidar_x_offset)
     cap = range_max if max_range is None else max_range
     assert out.shape == (sectors,)
     assert np.all(np.isfinite(out))
     assert np.all((out >= 0.0) & (out <= cap))
+
+
+@pytest.mark.parametrize(("bearing_deg", "sector", "seen"), [
+    (0.0, 18, 1.2),  # straight ahead: 1 m from the lidar, 1.2 m from the base centre
+    (180.0, 0, 0.8),  # straight behind
+    (90.0, 25, math.hypot(0.2, 1.0)),  # to the left of the lidar is at 78.7 deg from the centre
+])
+def test_a_lidar_ahead_of_the_base_centre_is_seen_from_the_centre(bearing_deg, sector, seen) -> None:
+    ranges = scan_with_obstacle(1800, math.radians(bearing_deg), 1.0)
+    out = abstract_scan(ranges, -math.pi, FULL_CIRCLE / 1800, 0.1, 10.0, max_range=5.0, lidar_x_offset=0.2)
+    assert out[sector] == pytest.approx(seen)
+    assert np.all(np.delete(out, sector) == 5.0)
+
+
+def test_lidar_offset_handles_batches_encodings_and_a_partial_field_of_view() -> None:
+    rng = np.random.default_rng(3)
+    scans = rng.uniform(0.05, 8.0, (3, 270)).astype(np.float32)  # a 270-degree lidar, returns beyond 5 m
+    scans[0, :40] = np.nan
+    scans[1, 100:] = np.inf
+    scans[2, 10:20] = -np.inf
+    geometry = (-0.75 * math.pi, 1.5 * math.pi / 270, 0.1, 10.0)
+    offset = abstract_scan(scans, *geometry, max_range=5.0, lidar_x_offset=-0.15)
+    assert offset.shape == (3, 36)
+    np.testing.assert_array_equal(offset, [abstract_scan(s, *geometry, max_range=5.0, lidar_x_offset=-0.15)
+                                           for s in scans])
+    # a vanishing offset takes the same decisions as the centred lidar: covered, uncovered and invalid sectors
+    np.testing.assert_allclose(abstract_scan(scans, *geometry, max_range=5.0, lidar_x_offset=1e-9),
+                               abstract_scan(scans, *geometry, max_range=5.0), atol=1e-6)
+    with pytest.raises(ScanError, match="lidar_x_offset"):
+        abstract_scan(scans[0], *geometry, lidar_x_offset=math.nan)
 
 
 # --- every scan of three real lidars ----------------------------------------------------------------

@@ -67,7 +67,8 @@ PARAMETERS = (
     Param("max_linear_acceleration", 0.0, "m/s^2 limit on policy commands; 0: off (stops are never smoothed)"),
     Param("max_angular_acceleration", 0.0, "rad/s^2 limit on policy commands; 0: off"),
     Param("lidar_yaw_offset", 0.0, "rad added to every beam bearing (lidar mounted rotated about z)"),
-    Param("lidar_x_offset", 0.0, "m the lidar sits ahead of the base centre (negative: behind); used by the e-stop"),
+    Param("lidar_x_offset", 0.0, "m the lidar sits ahead of the base centre (negative: behind); the e-stop and "
+          "the policy's sectors are taken from the base centre"),
     Param("zero_range_means", "invalid", "how the driver's 0.0 ranges read: invalid | no_return | too_close"),
     Param("above_max_range_means", "no_return", "ranges > range_max read as: no_return | invalid"),
     Param("stale_timeout", 0.5, "s; scan or odometry older than this stops the robot"),
@@ -281,7 +282,8 @@ class NavigatorNode(ConfiguredNode):
         except Exception as error:  # last resort: nothing a driver sends may kill the node and leave v standing
             report = ScanReport(0, 0.0, 0.0, False, f"unreadable scan: {type(error).__name__}: {error}")
         decision = self.supervisor.decide(now, report, lambda pose, goal: self.policy.act(
-            ranges, *geometry, pose=pose, goal=goal, stamp=self.policy_stamp(msg, received), **self.scan_options))
+            ranges, *geometry, pose=pose, goal=goal, stamp=self.policy_stamp(msg, received),
+            lidar_x_offset=self.lidar_x_offset, **self.scan_options))
         self.send(decision)
 
     def policy_stamp(self, msg: LaserScan, received: float) -> float:
