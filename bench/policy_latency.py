@@ -87,6 +87,8 @@ def main() -> int:
     parser.add_argument("--model", type=Path, help="also time this exported model")
     parser.add_argument("--calls", type=int, default=3000)
     parser.add_argument("--beams", type=int, default=1800)
+    parser.add_argument("--lidar-x-offset", type=float, default=0.0,
+                        help="m the lidar sits ahead of the base centre (non-zero: the per-scan binning path)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
@@ -99,7 +101,8 @@ def main() -> int:
         if args.model:
             models[f"model {args.model}"] = args.model
         baseline = float(np.median(timings([window_rerun(4)], args.calls)[0]))
-        print(f"act() latency, {args.beams}-beam scans, {args.calls} calls, 1 torch thread, median / p90 / p99 us, "
+        print(f"act() latency, {args.beams}-beam scans, lidar_x_offset {args.lidar_x_offset:g} m, {args.calls} "
+              "calls, 1 torch thread, median / p90 / p99 us, "
               f"ratio = TorchScript / numpy median (baseline: il-td3 H=4 window re-run, decision only: median "
               f"{baseline:.1f} us)")
         for name, path in models.items():
@@ -110,7 +113,7 @@ def main() -> int:
                     policy.reset()
                 us = timings([lambda i, p=period, policy=policy: policy.act(
                     ranges[i % 64], -math.pi, increment, 0.1, 12.0, pose=(0.0, 0.0, 0.1 * i), goal=(3.0, 4.0),
-                    stamp=i * p) for policy in policies], args.calls)
+                    stamp=i * p, lidar_x_offset=args.lidar_x_offset) for policy in policies], args.calls)
                 print(row(label, us))
             for policy in policies:
                 policy.reset()
