@@ -77,6 +77,7 @@ class ExtractOptions:
     spec: ObservationSpec = field(default_factory=ObservationSpec)
     limits: ActionLimits = field(default_factory=ActionLimits)
     yaw_offset: float = 0.0
+    lidar_x_offset: float = 0.0
     zero_means: str = "invalid"
     above_max_means: str = "no_return"
     clock: str = "auto"
@@ -594,8 +595,8 @@ def _observations(streams: Streams, rows: np.ndarray, poses: np.ndarray, goals: 
             try:
                 sectors = abstract_scan(ranges, angle_min, increment, range_min, range_max,
                                         sectors=spec.sectors, max_range=spec.max_range,
-                                        yaw_offset=options.yaw_offset, zero_means=options.zero_means,
-                                        above_max_means=options.above_max_means)
+                                        yaw_offset=options.yaw_offset, lidar_x_offset=options.lidar_x_offset,
+                                        zero_means=options.zero_means, above_max_means=options.above_max_means)
             except ScanError:
                 ok[np.asarray(members)] = False
                 break
@@ -760,6 +761,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--v-max", type=float, default=d.limits.v_max, help="action limit: max linear speed (m/s)")
     p.add_argument("--w-max", type=float, default=d.limits.w_max, help="action limit: max turn rate (rad/s)")
     p.add_argument("--yaw-offset", type=float, default=d.yaw_offset, help="lidar yaw in the robot frame (rad)")
+    p.add_argument("--lidar-x-offset", type=float, default=d.lidar_x_offset,
+                   help="m the lidar sits ahead of the base centre (the navigator's lidar_x_offset)")
     p.add_argument("--zero-means", choices=["invalid", "no_return", "too_close"], default=d.zero_means,
                    help="what a 0.0 range means")
     p.add_argument("--above-max-means", choices=["no_return", "invalid"], default=d.above_max_means,
@@ -802,7 +805,7 @@ def main(argv: list[str]) -> int:
             goal_topic=args.goal_topic, episode_topic=args.episode_topic,
             spec=ObservationSpec(args.sectors, args.max_range, args.goal_distance_scale),
             limits=ActionLimits(args.v_min, args.v_max, args.w_max), yaw_offset=args.yaw_offset,
-            zero_means=args.zero_means, above_max_means=args.above_max_means,
+            lidar_x_offset=args.lidar_x_offset, zero_means=args.zero_means, above_max_means=args.above_max_means,
             clock=args.clock, max_clock_offset=args.max_clock_offset, goal_tolerance=args.goal_tolerance,
             hindsight_segment=args.hindsight_segment,
             command_timeout=args.command_timeout, max_odom_gap=args.max_odom_gap,

@@ -11,7 +11,7 @@ import pytest
 
 from iltd3_nav.bagio import make_goal, make_odom, make_scan, make_string, make_twist, write_bag
 from iltd3_nav.dataset import DatasetError, ExtractOptions, extract, extract_bag, load_dataset, main
-from iltd3_nav.perception import ObservationSpec
+from iltd3_nav.perception import ObservationSpec, abstract_scan
 from iltd3_nav.sim.robot import ActionLimits
 
 S = 1_000_000_000
@@ -65,6 +65,13 @@ def test_alignment_interpolates_odometry_and_takes_the_command_in_effect(tmp_pat
     np.testing.assert_allclose(data.obs[10, 37], -yaw / math.pi, rtol=1e-5)
     assert data.obs.dtype == np.float32 and data.obs.shape == (40, spec.size)
     assert data.num_episodes == 1 and data.episode_starts[0] and not data.episode_starts[1:].any()
+
+
+def test_a_lidar_ahead_of_the_base_centre_is_abstracted_as_the_navigator_does(tmp_path: Path) -> None:
+    data, _ = extract_bag(hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0)), ExtractOptions(lidar_x_offset=0.5))
+    seen = abstract_scan(np.full(BEAMS, 2.0), -math.pi, INCREMENT, 0.1, 10.0, max_range=5.0, lidar_x_offset=0.5)
+    np.testing.assert_allclose(data.obs[:, :36], np.broadcast_to(seen / 5.0, (len(data.obs), 36)), rtol=1e-6)
+    assert seen[0] == pytest.approx(1.5) and seen[18] == pytest.approx(2.5, abs=0.02)  # behind, ahead
 
 
 def test_clock_uses_stamps_unless_they_are_off_the_receive_times(tmp_path: Path) -> None:
