@@ -212,12 +212,13 @@ def _base_frame_minima(distances: np.ndarray, cos: np.ndarray, sin: np.ndarray, 
     rows = sector_index(np.arctan2(y, x).astype(np.float64), sectors).reshape(-1, distances.shape[-1])
     rows += sectors * np.arange(len(rows))[:, None]  # one block of sectors per scan of the batch
     order = np.argsort(rows, axis=None, kind="stable")  # grouped by sector, then one reduceat (as centred)
-    grouped = rows.ravel()[order]
-    starts = np.flatnonzero(np.diff(grouped, prepend=-1))
+    counts = np.bincount(rows.ravel(), minlength=len(rows) * sectors)
+    covered = counts > 0
+    starts = (np.cumsum(counts) - counts)[covered]
     minima = np.minimum.reduceat(seen.ravel()[order], starts)
     minima[np.isinf(minima)] = invalid
     out = np.full(len(rows) * sectors, uncovered)
-    out[grouped[starts]] = minima
+    out[covered] = minima
     return out.reshape(*distances.shape[:-1], sectors)
 
 
