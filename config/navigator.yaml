@@ -39,8 +39,9 @@ navigator:
 
     # Lidar: yaw of the lidar's x axis in the robot frame (rad; pi for a lidar mounted backwards),
     # its position ahead of the base centre, the point the robot turns about (m; negative: behind it; the
-    # emergency stop and the policy's sectors are taken from the base centre), and how the driver encodes missing returns. 0.0: invalid | no_return |
-    # too_close. Ranges above range_max: no_return | invalid. (+inf is always "no return", NaN always invalid.)
+    # emergency stop and the policy's sectors are taken from the base centre), and how the driver encodes
+    # missing returns. 0.0: invalid | no_return | too_close. Ranges above range_max: no_return | invalid.
+    # (+inf is always "no return", NaN always invalid.)
     lidar_yaw_offset: 0.0
     lidar_x_offset: 0.0
     zero_range_means: invalid

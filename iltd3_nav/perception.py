@@ -184,16 +184,15 @@ def abstract_scan(
     if lidar_x_offset != 0.0:
         cos, sin = beam_directions(r.shape[-1], float(angle_min), float(angle_increment), float(yaw_offset))
         out = _base_frame_minima(distances, cos, sin, float(lidar_x_offset), sectors, max_range, uncovered, invalid)
-        return out.clip(0.0, max_range, out=out)
-
-    order, starts, covered = _sector_layout(
-        r.shape[-1], float(angle_min), float(angle_increment), float(yaw_offset), sectors
-    )
-    grouped = distances if order is None else distances[..., order]
-    minima = np.minimum.reduceat(grouped, starts, axis=-1)
-    minima[np.isinf(minima)] = invalid
-    out = np.full((*r.shape[:-1], sectors), uncovered, dtype=np.float64)
-    out[..., covered] = minima
+    else:
+        order, starts, covered = _sector_layout(
+            r.shape[-1], float(angle_min), float(angle_increment), float(yaw_offset), sectors
+        )
+        grouped = distances if order is None else distances[..., order]
+        minima = np.minimum.reduceat(grouped, starts, axis=-1)
+        minima[np.isinf(minima)] = invalid
+        out = np.full((*r.shape[:-1], sectors), uncovered, dtype=np.float64)
+        out[..., covered] = minima
     return out.clip(0.0, max_range, out=out)  # np.clip's own method, without its Python wrapper
 
 

@@ -332,8 +332,7 @@ class NavigationPolicy:
         or to the states passed in), its own history and rule. Loading the file again costs a TorchScript load and
         the numpy step's check (~30-90 ms)."""
         other = copy.copy(self)
-        if self.recovery is not None:  # the rule keeps its timers in place: each robot needs its own
-            other.recovery = RotateRecovery(1, self.recovery.config, self.limits, self.spec)
+        other.recovery = copy.deepcopy(self.recovery)  # the rule keeps its timers in place: each robot needs its own
         other.reset()
         return other
 
