@@ -49,7 +49,9 @@ class ScanError(ValueError):
 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
-    """Wrap angles to [-pi, pi)."""
+    """Wrap angles to [-pi, pi). A Python float stays one (the same floor modulo as numpy's, ~20x cheaper)."""
+    if isinstance(angle, float):
+        return (angle + math.pi) % (2.0 * math.pi) - math.pi
     return (np.asarray(angle) + math.pi) % (2.0 * math.pi) - math.pi
 
 
@@ -228,7 +230,14 @@ def goal_features(
     goal_x: np.ndarray | float,
     goal_y: np.ndarray | float,
 ) -> tuple[np.ndarray | float, np.ndarray | float]:
-    """Goal distance (m) and bearing in the robot frame (rad, wrapped to [-pi, pi)); broadcasts over arrays."""
+    """Goal distance (m) and bearing in the robot frame (rad, wrapped to [-pi, pi)); broadcasts over arrays.
+
+    Python numbers in, floats out, by scalar arithmetic: the robot's path, once per decision, where numpy's
+    0-d arrays cost ~1 us per operation. The values are numpy's (the same IEEE operations and libm atan2; hypot
+    stays numpy's, since ``math.hypot`` rounds its own way)."""
+    if all(isinstance(value, float | int) for value in (robot_x, robot_y, robot_yaw, goal_x, goal_y)):
+        dx, dy = float(goal_x - robot_x), float(goal_y - robot_y)
+        return float(np.hypot(dx, dy)), float(wrap_angle(math.atan2(dy, dx) - robot_yaw))
     dx = np.subtract(goal_x, robot_x)
     dy = np.subtract(goal_y, robot_y)
     distance = np.hypot(dx, dy)
@@ -280,6 +289,10 @@ def normalize_observation(
     ranges = out[..., :count]
     np.multiply(sectors, 1.0 / spec.max_range, out=ranges, casting="same_kind")
     ranges.clip(0.0, 1.0, out=ranges)
+    if out.ndim == 1 and isinstance(goal_distance, float) and isinstance(goal_angle, float):  # the robot's path
+        out[count] = min(max(goal_distance / spec.goal_distance_scale, 0.0), 1.0)
+        out[count + 1] = wrap_angle(goal_angle) / math.pi
+        return out
     out[..., count] = np.divide(goal_distance, spec.goal_distance_scale).clip(0.0, 1.0)
     out[..., count + 1] = np.divide(wrap_angle(goal_angle), math.pi)
     return out

@@ -172,6 +172,24 @@ def test_normalised_observation_layout() -> None:
         normalize_observation(np.ones(12), 1.0, 0.0, spec)
 
 
+def test_the_robots_scalar_path_gives_the_simulators_values() -> None:
+    """The runtime passes Python floats (the scalar fast path); the simulator arrays: bit for bit the same
+    observation, so a policy meets on the robot exactly the inputs it was evaluated on."""
+    rng = np.random.default_rng(0)
+    poses = rng.uniform(-20.0, 20.0, (2000, 5))
+    poses[:, 2] = rng.uniform(-10.0, 10.0, 2000)  # unwrapped yaws too
+    poses[0] = [1.0, 1.0, 0.0, -1.0, 1.0]  # goal straight behind: the bearing sits on the wrap boundary
+    spec = ObservationSpec()
+    sectors = rng.uniform(0.0, 6.0, (2000, 36))
+    distances, angles = goal_features(*poses.T)
+    batch = normalize_observation(sectors, distances, angles, spec)
+    for pose, distance, angle, ranges, expected in zip(poses, distances, angles, sectors, batch, strict=True):
+        scalar = goal_features(*map(float, pose))
+        assert scalar == (distance, angle) and all(type(value) is float for value in scalar)
+        assert np.array_equal(normalize_observation(ranges, *scalar, spec), expected)
+    assert wrap_angle(3 * math.pi) == float(wrap_angle(np.array(3 * math.pi))) == -math.pi
+
+
 # --- properties over hostile scans -------------------------------------------------------------------
 
 hostile_values = st.one_of(

@@ -19,6 +19,15 @@ def test_action_limits_round_trip_and_defaults():
         ActionLimits(v_min=0.5, v_max=0.5)
 
 
+def test_one_action_gives_floats_equal_to_the_batch():
+    limits = ActionLimits(0.1, 0.8, 2.0)
+    actions = np.random.default_rng(0).uniform(-1.5, 1.5, (500, 2)).astype(np.float32)
+    v, w = limits.to_si(actions)
+    for action, expected in zip(actions, zip(v, w, strict=True), strict=True):
+        one = limits.to_si(action)
+        assert one == expected and all(type(value) is float for value in one)
+
+
 def test_integration_is_exact_for_lines_and_arcs():
     start = np.array([1.0, 2.0, 0.0])
     np.testing.assert_allclose(integrate_pose(start, 0.5, 0.0, 2.0), [2.0, 2.0, 0.0])
