@@ -207,8 +207,9 @@ def _base_frame_minima(distances: np.ndarray, cos: np.ndarray, sin: np.ndarray, 
     ranges."""
     returned = distances < max_range
     cos, sin = cos.astype(np.float32), sin.astype(np.float32)  # LaserScan's precision, as classify_ranges
-    x = np.where(returned, distances * cos + np.float32(lidar_x_offset), cos)
-    y = np.where(returned, distances * sin, sin)
+    with np.errstate(invalid="ignore"):  # inf (invalid) * 0 on an axis beam: NaN, which np.where drops
+        x = np.where(returned, distances * cos + np.float32(lidar_x_offset), cos)
+        y = np.where(returned, distances * sin, sin)
     seen = np.where(returned, np.hypot(x, y), distances)
     rows = sector_index(np.arctan2(y, x).astype(np.float64), sectors).reshape(-1, distances.shape[-1])
     rows += sectors * np.arange(len(rows))[:, None]  # one block of sectors per scan of the batch

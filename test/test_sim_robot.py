@@ -26,6 +26,7 @@ def test_one_action_gives_floats_equal_to_the_batch():
     for action, expected in zip(actions, zip(v, w, strict=True), strict=True):
         one = limits.to_si(action)
         assert one == expected and all(type(value) is float for value in one)
+    assert all(math.isnan(value) for value in limits.to_si(np.array([np.nan, np.nan], np.float32)))
 
 
 def test_integration_is_exact_for_lines_and_arcs():

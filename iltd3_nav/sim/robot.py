@@ -27,8 +27,11 @@ class ActionLimits:
     def to_si(self, action: np.ndarray) -> tuple[np.ndarray | float, np.ndarray | float]:
         """(v, w) in m/s and rad/s from normalised actions of shape (..., 2); clips to [-1, 1] first. One action
         (shape (2,)) gives floats, by scalar arithmetic (the robot's path: numpy's 0-d operations cost ~1 us each)."""
-        a = np.asarray(action, dtype=np.float64).clip(-1.0, 1.0)  # the method: np.clip minus its Python wrapper
-        a0, a1 = a.tolist() if a.ndim == 1 else (a[..., 0], a[..., 1])
+        if isinstance(action, np.ndarray) and action.shape == (2,):  # min/max pass NaN on as np.clip does
+            a0, a1 = (min(max(value, -1.0), 1.0) for value in action.tolist())
+        else:
+            a = np.asarray(action, dtype=np.float64).clip(-1.0, 1.0)  # the method: np.clip minus its Python wrapper
+            a0, a1 = a[..., 0], a[..., 1]
         v = self.v_min + (a0 + 1.0) * 0.5 * (self.v_max - self.v_min)
         w = a1 * self.w_max
         return v, w
