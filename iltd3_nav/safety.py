@@ -22,6 +22,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
+from functools import lru_cache
 
 import numpy as np
 
@@ -159,6 +160,14 @@ def arc_clearance(x: np.ndarray, y: np.ndarray, v: float, w: float, half_width: 
     return nearest if nearest <= reach else math.inf
 
 
+@lru_cache(maxsize=64)
+def rear_beams(beams: int, angle_min: float, angle_increment: float, yaw_offset: float) -> np.ndarray:
+    """Which beams point within ``REAR_HALF_ANGLE`` of straight back (cached with the lidar's geometry)."""
+    rear = beam_directions(beams, angle_min, angle_increment, yaw_offset)[0] <= -math.cos(REAR_HALF_ANGLE)
+    rear.setflags(write=False)
+    return rear
+
+
 def inspect_scan(
     ranges: np.ndarray,
     angle_min: float,
@@ -182,7 +191,7 @@ def inspect_scan(
     centre). Range encodings follow ``perception.classify_ranges`` (so -inf, "too close", counts as an obstacle
     at ``range_min``); a scan whose geometry or data the policy cannot use gets ``problem`` set.
     """
-    r = np.asarray(ranges, dtype=np.float64).reshape(-1)
+    r = np.asarray(ranges).reshape(-1)  # classify_ranges reads it in float32, LaserScan's precision
     last_bearing = angle_min + max(r.size - 1, 0) * angle_increment
     angles = (angle_min, angle_increment, yaw_offset, last_bearing)
     if not all(math.isfinite(a) for a in angles) or angle_increment == 0.0:
@@ -206,8 +215,9 @@ def inspect_scan(
     count = int(np.count_nonzero(usable))
     if count == 0:
         return ScanReport(0, 0.0, 0.0, False, "scan has no usable beams")
-    cos, sin = beam_directions(r.size, float(angle_min), float(angle_increment), float(yaw_offset))
-    sees_behind = bool(np.any(cos[usable] <= -math.cos(REAR_HALF_ANGLE)))
+    geometry = (r.size, float(angle_min), float(angle_increment), float(yaw_offset))
+    cos, sin = beam_directions(*geometry)
+    sees_behind = bool(np.any(usable & rear_beams(*geometry)))
     # A return is at most |lidar_x_offset| farther from the base centre than from the lidar: this cut keeps
     # every return within stop_distance + stop_half_width of the base centre (distances is inf where unusable).
     cut = stop_distance + stop_half_width + abs(lidar_x_offset)
