@@ -6,7 +6,7 @@ through ``PolicyController``, the raw scans and odometry exactly as on a robot);
 ground truth; DWA reads the raw scans and odometry.
 
 ``iltd3 evaluate --model models/iltd3.pt`` (or ``--baseline NAME``, one of ``BASELINES``) runs the test
-world's 50 fixed runs.
+world's 50 fixed runs; ``--safety`` puts the model behind the navigator's safety layer (``SupervisedController``).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from iltd3_nav.recovery import RotateRecovery
+from iltd3_nav.safety import SafetyConfig, State, Supervisor, inspect_scan
 from iltd3_nav.sim.dwa import DWAController, teaching_dwa
 from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
 from iltd3_nav.sim.expert import ExpertController, teaching_expert
@@ -98,13 +99,49 @@ class PolicyController:
     def act(self, obs: np.ndarray, env: VecNavEnv) -> np.ndarray:
         actions = np.zeros((env.num_envs, 2))
         for i, policy in enumerate(self.policies):
-            if env.outcome[i]:
-                continue
-            v, w = policy.act(env.scan(i), env.angle_min, float(env.angle_increments[i]), env.range_min,
-                              env.range_max, pose=tuple(env.odom_pose[i]), goal=tuple(env.goal[i]),
-                              stamp=float(env.elapsed[i]))
-            actions[i] = env.robot.limits.to_normalized(v, w)
+            if not env.outcome[i]:
+                actions[i] = env.robot.limits.to_normalized(*self.command(i, policy, env))
         return actions
+
+    def command(self, i: int, policy, env: VecNavEnv) -> tuple[float, float]:
+        """(v, w) for env ``i``: the policy's own."""
+        return policy.act(env.scan(i), *scan_geometry(env, i), pose=tuple(env.odom_pose[i]), goal=tuple(env.goal[i]),
+                          stamp=float(env.elapsed[i]))
+
+
+class SupervisedController(PolicyController):
+    """A model behind the navigator's safety layer (``iltd3_nav.safety``, its default parameters): the e-stop
+    stops forward motion into a return within 0.3 m of travel, and the model's rotate recovery is told when
+    it did (``NavigationPolicy.act(held=)``), as ``ros2 run iltd3_nav navigator`` does. The paper's table
+    evaluates the policy alone; this is what the deployed stack does in the same runs."""
+
+    def __init__(self, path: str | Path) -> None:
+        super().__init__(path)
+        self.name = f"{self.path.name} + safety"
+
+    def reset(self, env: VecNavEnv) -> None:
+        super().reset(env)
+        self.config = SafetyConfig(limits=env.robot.limits)
+        self.supervisors = [Supervisor(self.config) for _ in range(env.num_envs)]
+        for supervisor, goal in zip(self.supervisors, env.goal, strict=True):
+            supervisor.set_goal(float(goal[0]), float(goal[1]))
+        self.held = np.zeros(env.num_envs, dtype=bool)
+
+    def command(self, i: int, policy, env: VecNavEnv) -> tuple[float, float]:
+        now, scan, geometry, supervisor = float(env.elapsed[i]), env.scan(i), scan_geometry(env, i), self.supervisors[i]
+        supervisor.on_odometry(now, *(float(value) for value in env.odom_pose[i]))
+        supervisor.on_scan(now)
+        report = inspect_scan(scan, *geometry, stop_half_width=self.config.stop_half_width,
+                              stop_distance=self.config.stop_distance)
+        decision = supervisor.decide(now, report, lambda pose, goal: policy.act(
+            scan, *geometry, pose=pose, goal=goal, stamp=now, held=bool(self.held[i])))
+        self.held[i] = decision.state == State.BLOCKED
+        return decision.v, decision.w
+
+
+def scan_geometry(env: VecNavEnv, i: int) -> tuple[float, float, float, float]:
+    """LaserScan's angle_min, angle_increment, range_min, range_max of env ``i``'s lidar."""
+    return env.angle_min, float(env.angle_increments[i]), env.range_min, env.range_max
 
 
 class RuleController:
@@ -134,10 +171,11 @@ teacher), DWA told where the discs will be (the DWA teacher, ``iltd3 train --tea
 its rotate recovery (what it labels with ``--recovery``), and with the policy's rule in its place."""
 
 
-def make_controller(baseline: str | None = None, model: str | Path | None = None) -> Controller:
-    """The controller a CLI asked for: an exported model file, or one of ``BASELINES``."""
+def make_controller(baseline: str | None = None, model: str | Path | None = None, safety: bool = False) -> Controller:
+    """The controller a CLI asked for: an exported model file (``safety``: behind the navigator's safety layer),
+    or one of ``BASELINES``."""
     if model is not None:
-        return PolicyController(model)
+        return SupervisedController(model) if safety else PolicyController(model)
     if baseline not in BASELINES:
         raise EvaluationError(f"unknown baseline {baseline!r}: use one of {', '.join(BASELINES)}, or --model PATH")
     return BASELINES[baseline]()
@@ -237,13 +275,19 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--no-moving", action="store_true",
                         help="remove the world's moving obstacles (same runs): separates getting round the static "
                              "map from avoiding the discs")
+    parser.add_argument("--safety", action="store_true",
+                        help="with --model: drive through the navigator's safety layer at its default parameters "
+                             "(e-stop at 0.3 m of travel; the model's rotate recovery told when it holds the robot), "
+                             "as `ros2 run iltd3_nav navigator` does")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.beams < 8 or args.noise < 0 or not 0 <= args.dropout <= 1 or args.latency < 0:
         parser.error("need --episodes >= 1, --beams >= 8, --noise >= 0, 0 <= --dropout <= 1, --latency >= 0")
+    if args.safety and args.model is None:
+        parser.error("--safety needs --model (the baselines have no navigator in front of them)")
     try:
-        controller = make_controller(args.baseline, args.model)
+        controller = make_controller(args.baseline, args.model, args.safety)
         world = load_world(args.world)
         if args.no_moving:
             world = replace(world, moving=())
@@ -258,7 +302,8 @@ def main(argv: list[str]) -> int:
         print(json.dumps(result.summary()))
         return 0
     avg_time = "n/a" if result.avg_time_s is None else f"{result.avg_time_s:.1f} s"
-    print(f"{args.model or args.baseline} on {args.world}{' without its moving obstacles' if args.no_moving else ''}"
+    print(f"{args.model or args.baseline}{' behind the safety layer' if args.safety else ''} on {args.world}"
+          f"{' without its moving obstacles' if args.no_moving else ''}"
           f" ({result.episodes} episodes, {args.beams} beams)")
     print(f"  success rate     {100 * result.success_rate:.1f} %")
     print(f"  avg time (succ.) {avg_time}")

@@ -11,8 +11,11 @@ The rule, in time rather than control steps so that it works at any scan rate: a
 ``stand_speed`` for ``stuck_time`` seconds starts ``recovery_time`` seconds of turning in place at full rate
 towards the more open side of the sectors (ranges capped at ``side_range``; about the side DWA would pick), after
 which the proposals drive again. It judges the policy's intent: in training, where noise is added to what is
-executed, it reads the proposal before the noise, as it will on the robot. DWA keeps its own step-counted
-recovery (``iltd3_nav.sim.dwa``): that baseline's figures depend on it bit for bit.
+executed, it reads the proposal before the noise, as it will on the robot. On the robot a safety layer may
+also hold a proposal that drives (the navigator's emergency stop in front of an obstacle): a held step counts
+as standing (``held``), so the robot turns away after ``stuck_time`` instead of proposing into the obstacle for
+ever. DWA keeps its own step-counted recovery (``iltd3_nav.sim.dwa``): that baseline's figures depend on it bit
+for bit.
 """
 
 from __future__ import annotations
@@ -79,14 +82,17 @@ class RotateRecovery:
         self._turn[envs] = 1.0
 
     def __call__(self, proposals: np.ndarray, obs: np.ndarray, stamp: np.ndarray | float,
-                 executed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                 executed: np.ndarray | None = None, held: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Normalised actions (E, 2) to execute and the mask (E,) of those the rule chose, for the policy's
         ``proposals`` (E, 2), normalised observations ``obs`` (E, spec.size) and their times ``stamp`` (s).
         ``executed``: what would be executed instead of the proposals where the rule does not act (training's
-        noisy actions); default the proposals."""
+        noisy actions); default the proposals. ``held`` (E,): where a safety layer stopped the last command's
+        motion, which counts as standing; default none."""
         c = self.config
         stamp = np.asarray(stamp, dtype=np.float64)
         standing = proposals[:, 0] < self._standing_below
+        if held is not None:
+            standing |= held
         since = self._standing_since
         self._standing_since = np.where(standing, np.fmin(since, stamp), np.nan)  # fmin: NaN (not standing) -> now
         start = standing & (stamp >= self._recover_until - TIME_TOLERANCE) & (

@@ -357,16 +357,17 @@ class NavigationPolicy:
             return 1
         return max(0, math.floor((stamp - self._opened_at) / self.period + BOUNDARY_TOLERANCE))
 
-    def decide(self, obs: np.ndarray, stamp: float) -> np.ndarray:
-        """Normalised action in [-1, 1]^2 for a normalised observation (spec.size,) taken at ``stamp`` (s)."""
+    def decide(self, obs: np.ndarray, stamp: float, held: bool = False) -> np.ndarray:
+        """Normalised action in [-1, 1]^2 for a normalised observation (spec.size,) taken at ``stamp`` (s);
+        ``held``: as in ``act``."""
         x = np.array(obs, dtype=np.float32)  # a copy: it may be held as the last scan over skipped boundaries
         crossed = self._crossed(stamp)
         if crossed and self._committed is not None:
             # Close the open step with its opening scan, hold the last scan over skipped boundaries
             # (only the last H matter: every slot restarts within H steps), then open the new step.
-            base, held = self._committed, self._last_obs
+            base, last = self._committed, self._last_obs
             for step in range(max(self._step + 1, self._step + crossed - self.history), self._step + crossed):
-                _, base, _ = self._decision(held, base, step)
+                _, base, _ = self._decision(last, base, step)
             self._base = base
             self._step += crossed
             self._opened_at = stamp if crossed > self.history else self._opened_at + crossed * self.period
@@ -376,7 +377,8 @@ class NavigationPolicy:
         self._last_obs = x
         self.last_q = q
         if self.recovery is not None:  # timed on the step grid, as in training: stamp jitter moves nothing
-            executed, chosen = self.recovery(action[None], x[None], self._opened_at)
+            executed, chosen = self.recovery(action[None], x[None], self._opened_at,
+                                             held=np.array([held]) if held else None)
             action, self.recovering = executed[0], bool(chosen[0])
         return action
 
@@ -395,14 +397,17 @@ class NavigationPolicy:
         lidar_x_offset: float = 0.0,
         zero_means: ZeroMeaning = "invalid",
         above_max_means: AboveMaxMeaning = "no_return",
+        held: bool = False,
     ) -> tuple[float, float]:
         """(v, w) in m/s and rad/s for one raw scan; ``pose`` = (x, y, yaw) and ``goal`` = (x, y) in one frame.
-        ``yaw_offset`` / ``lidar_x_offset``: the lidar's mounting (``perception.abstract_scan``)."""
+        ``yaw_offset`` / ``lidar_x_offset``: the lidar's mounting (``perception.abstract_scan``). ``held``: a
+        safety layer stopped the last command's motion (the navigator's e-stop); the model's rotate recovery
+        counts that as standing (``iltd3_nav.recovery``); a model without one ignores it."""
         sectors = abstract_scan(ranges, angle_min, angle_increment, range_min, range_max,
                                 sectors=self.spec.sectors, max_range=self.spec.max_range, yaw_offset=yaw_offset,
                                 lidar_x_offset=lidar_x_offset, zero_means=zero_means,
                                 above_max_means=above_max_means)
         distance, angle = goal_features(pose[0], pose[1], pose[2], goal[0], goal[1])
-        action = self.decide(normalize_observation(sectors, distance, angle, self.spec), float(stamp))
+        action = self.decide(normalize_observation(sectors, distance, angle, self.spec), float(stamp), held)
         v, w = self.limits.to_si(action)
         return float(v), float(w)

@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from iltd3_nav import evaluation
-from iltd3_nav.evaluation import EvalResult, PolicyController, evaluate, make_controller
+from iltd3_nav.evaluation import EvalResult, PolicyController, SupervisedController, evaluate, make_controller
 from iltd3_nav.sim.world import world_from_dict
 
 ROOM = {"name": "room", "bounds": [0, 0, 6, 6], "time_limit": 25.0,
@@ -84,10 +84,12 @@ def test_cli_errors_are_messages_not_tracebacks(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_cli_rejects_bad_numbers(capsys):
-    with pytest.raises(SystemExit) as info:
-        evaluation.main(["--baseline", "dwa", "--episodes", "0"])
-    assert info.value.code == 2
+def test_cli_rejects_bad_numbers_and_safety_without_a_model(capsys):
+    for argv in (["--baseline", "dwa", "--episodes", "0"], ["--baseline", "dwa", "--safety"]):
+        with pytest.raises(SystemExit) as info:
+            evaluation.main(argv)
+        assert info.value.code == 2
+    assert "--safety needs --model" in capsys.readouterr().err
 
 
 class FullAhead:
@@ -132,3 +134,33 @@ def test_the_rule_controller_turns_a_standing_controller_in_place():
     assert np.ptp(trajectory.poses[:, :2], axis=0).max() < 1e-9
     assert make_controller("dwa-teacher-rule").name == "dwa-teacher-rule"
     assert make_controller("dwa-teacher-bare").dwa_kwargs["recovery"] is False
+
+
+class FullAheadStep:
+    """A decision step that always proposes full speed straight ahead."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def initial_state(self):
+        return self.inner.initial_state()
+
+    def __call__(self, obs, state, step):
+        _, state, q = self.inner(obs, state, step)
+        return np.array([1.0, 0.0], np.float32), state, q
+
+
+def test_behind_the_safety_layer_a_model_stops_short_of_the_box_and_its_rule_turns_it_away(tmp_path):
+    export = pytest.importorskip("iltd3_nav.export")
+    from iltd3_nav.recovery import RecoveryConfig
+
+    path = export.export_random_policy(tmp_path / "ahead.pt", recovery=RecoveryConfig())
+    world = world_from_dict({**CROSSED, "moving": [], "time_limit": 8.0})  # the box 1.5 m ahead of the start
+    runs = {}
+    for controller in (PolicyController(path), make_controller(model=path, safety=True)):
+        controller.policy._decision = FullAheadStep(controller.policy._decision)
+        (runs[type(controller)],) = evaluation.run_episodes(controller, world, [0], beams=360)
+    assert runs[PolicyController].outcome == "collision"
+    guarded = runs[SupervisedController]
+    assert guarded.outcome == "timeout" and guarded.min_clearance > 0.0
+    assert np.ptp(np.unwrap(guarded.poses[:, 2])) > 1.0, "held for 0.9 s, its rule turned it in place"

@@ -406,6 +406,27 @@ def test_the_policy_gets_the_lidar_offset_as_the_e_stop_does(ros_env, model, one
     assert offsets == [0.2] and len(recorder.sent) == 1
 
 
+def test_the_policy_is_told_when_the_e_stop_held_its_last_command(ros_env, model, one_torch_thread):
+    """So its rotate recovery counts a robot held in front of an obstacle as standing and turns it away."""
+    rclpy.init()
+    node, recorder = in_process_navigator(model, goal_x=50.0, goal_y=0.0)
+    held = []
+    node.policy.act = lambda *args, **kwargs: held.append(kwargs["held"]) or (0.4, 0.0)  # full ahead
+    blocked, open_ = scan_message(distance=0.25), scan_message(distance=3.0)  # 0.25 m: inside the stop distance
+    try:
+        for scan in (blocked, blocked, open_, open_, blocked):
+            node.on_odom(odom_message())
+            node.on_scan(scan)
+        node.start_goal(40.0, 0.0, "odom")
+        node.on_odom(odom_message())
+        node.on_scan(open_)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+    assert held == [False, True, True, False, False, False], "the last decision's state; a new goal forgets it"
+    assert [m.linear.x for m in recorder.sent] == [0.0, 0.0, 0.4, 0.4, 0.0, 0.4]
+
+
 # --- the node's handlers called in-process (no DDS) ------------------------------------------------------
 
 def test_history_time_is_the_scan_stamp_unless_unset_or_far_off():

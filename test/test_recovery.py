@@ -70,3 +70,13 @@ def test_the_rule_judges_the_proposal_not_the_noise_added_to_what_is_executed():
         noisy = np.clip(STAND + rng.normal(0, 0.5, (1, 2)), -1, 1).astype(np.float32)  # often "moving"
         executed, active = rule(STAND, open_on("left"), k * 0.1, noisy)
         assert np.array_equal(executed, [[-1.0, 1.0]] if k == 9 else noisy) and active[0] == (k == 9)
+
+
+def test_a_held_step_counts_as_standing_whatever_the_proposal():
+    """A safety layer (the navigator's e-stop) holding a driving proposal: the robot stands, so the rule turns
+    it away after stuck_time instead of letting it propose into the obstacle for ever."""
+    held, free = RotateRecovery(1), RotateRecovery(1)
+    out = [held(DRIVE, open_on("left"), k * 0.1, held=np.array([True])) for k in range(12)]
+    assert [active[0] for _, active in out] == [False] * 9 + [True] * 3
+    assert np.allclose(out[9][0], [[-1.0, 1.0]]) and np.array_equal(out[8][0], DRIVE)
+    assert not any(free(DRIVE, open_on("left"), k * 0.1, held=np.array([False]))[1][0] for k in range(12))

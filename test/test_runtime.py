@@ -235,17 +235,18 @@ def test_a_head_the_numpy_step_does_not_implement_needs_the_torchscript_engine(t
 
 
 class StandingStep:
-    """A decision step whose proposal is always to stand (v = v_min) turning slowly, as a stuck clone would."""
+    """A decision step whose proposal is always to stand (v = v_min) turning slowly, as a stuck clone would
+    (or always ``proposal``, normalised)."""
 
-    def __init__(self, inner):
-        self.inner = inner
+    def __init__(self, inner, proposal=(-1.0, 0.3)):
+        self.inner, self.proposal = inner, np.array(proposal, np.float32)
 
     def initial_state(self):
         return self.inner.initial_state()
 
     def __call__(self, obs, state, step):
         _, state, q = self.inner(obs, state, step)
-        return np.array([-1.0, 0.3], np.float32), state, q
+        return self.proposal.copy(), state, q
 
 
 def test_a_model_trained_with_the_recovery_rule_carries_it_at_any_scan_rate(tmp_path):
@@ -269,6 +270,15 @@ def test_a_model_trained_with_the_recovery_rule_carries_it_at_any_scan_rate(tmp_
     policy.reset()
     assert not policy.recovering
     assert policy.act(*scan, pose=(0, 0, 0), goal=(3, 0), stamp=0.0)[1] == pytest.approx(0.3)
+
+    driving = NavigationPolicy.load(path)
+    driving._decision = StandingStep(driving._decision, proposal=(0.5, 0.0))
+    held = [driving.act(*scan, pose=(0, 0, 0), goal=(3, 0), stamp=k * 0.025, held=True) for k in range(40)]
+    assert [k for k, (_, w) in enumerate(held) if w == pytest.approx(driving.limits.w_max)] == [36, 37, 38, 39], (
+        "an e-stop holding the robot for 0.9 s counts as standing")
+    driving.reset()
+    assert all(v > 0.0 for v, _ in (driving.act(*scan, pose=(0, 0, 0), goal=(3, 0), stamp=k * 0.025)
+                                    for k in range(40)))
 
     plain = export_random_policy(tmp_path / "plain.pt")
     assert NavigationPolicy.load(plain).metadata["format_version"] == 2, "older runtimes still load it"

@@ -1,7 +1,8 @@
 """``ros2 run iltd3_nav navigator``: the exported policy driving a robot from /scan and /odom to a goal.
 
 A thin adapter: ``iltd3_nav.runtime.NavigationPolicy`` turns scans into velocities (it owns the history),
-``iltd3_nav.safety.Supervisor`` decides what may go to the motors. This file only converts messages.
+``iltd3_nav.safety.Supervisor`` decides what may go to the motors. This file only converts messages, and tells
+the policy when the e-stop held its last command (its rotate recovery then counts the robot as standing).
 
 Topics (names are parameters; remaps work too):
   in   /scan        sensor_msgs/LaserScan        sensor-data QoS (best effort; reliable publishers connect too)
@@ -194,6 +195,7 @@ class NavigatorNode(ConfiguredNode):
         self.create_timer(WATCHDOG_PERIOD, self.on_watchdog)
         self.create_timer(STATUS_PERIOD, self.publish_status)
         self.latest_scan: tuple[LaserScan, float] | None = None  # with its receive time
+        self.held = False  # the last decision's e-stop held the robot: the policy's rotate recovery counts it
         self.period_mode = get("control_mode") == "period"
         if self.period_mode:
             self.create_timer(float(self.policy.metadata["control_period"]), self.on_control_timer)
@@ -267,6 +269,7 @@ class NavigatorNode(ConfiguredNode):
             self.get_logger().debug(f"goal ({x:.2f}, {y:.2f}) in '{frame}' again: unchanged")
             return
         self.policy.reset()  # a new goal is a new episode: no history from the last one
+        self.held = False
         self.get_logger().info(f"new goal ({x:.2f}, {y:.2f}) in '{frame}'")
 
     # --- decisions ----------------------------------------------------------------------------------
@@ -283,7 +286,8 @@ class NavigatorNode(ConfiguredNode):
             report = ScanReport(0, 0.0, 0.0, False, f"unreadable scan: {type(error).__name__}: {error}")
         decision = self.supervisor.decide(now, report, lambda pose, goal: self.policy.act(
             ranges, *geometry, pose=pose, goal=goal, stamp=self.policy_stamp(msg, received),
-            lidar_x_offset=self.lidar_x_offset, **self.scan_options))
+            lidar_x_offset=self.lidar_x_offset, held=self.held, **self.scan_options))
+        self.held = decision.state == State.BLOCKED
         self.send(decision)
 
     def policy_stamp(self, msg: LaserScan, received: float) -> float:
