@@ -22,7 +22,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from iltd3_nav.recovery import RotateRecovery
-from iltd3_nav.safety import SafetyConfig, State, Supervisor, inspect_scan
+from iltd3_nav.safety import SafetyConfig, Supervisor, inspect_scan
 from iltd3_nav.sim.dwa import DWAController, teaching_dwa
 from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
 from iltd3_nav.sim.expert import ExpertController, teaching_expert
@@ -121,7 +121,8 @@ class SupervisedController(PolicyController):
 
     def reset(self, env: VecNavEnv) -> None:
         super().reset(env)
-        self.config = SafetyConfig(limits=env.robot.limits)
+        # as the node: the model's limits, and the goal counts as reached where the world says so
+        self.config = SafetyConfig(limits=self.policy.limits, goal_tolerance=env.world.goal_tolerance)
         self.supervisors = [Supervisor(self.config) for _ in range(env.num_envs)]
         for supervisor, goal in zip(self.supervisors, env.goal, strict=True):
             supervisor.set_goal(float(goal[0]), float(goal[1]))
@@ -135,7 +136,8 @@ class SupervisedController(PolicyController):
                               stop_distance=self.config.stop_distance)
         decision = supervisor.decide(now, report, lambda pose, goal: policy.act(
             scan, *geometry, pose=pose, goal=goal, stamp=now, held=bool(self.held[i])))
-        self.held[i] = decision.state == State.BLOCKED
+        if decision.held is not None:
+            self.held[i] = decision.held
         return decision.v, decision.w
 
 

@@ -234,11 +234,11 @@ def goal_features(
     """Goal distance (m) and bearing in the robot frame (rad, wrapped to [-pi, pi)); broadcasts over arrays.
 
     Python numbers in, floats out, by scalar arithmetic: the robot's path, once per decision, where numpy's
-    0-d arrays cost ~1 us per operation. The values are numpy's (the same IEEE operations and libm atan2; hypot
-    stays numpy's, since ``math.hypot`` rounds its own way)."""
+    0-d arrays cost ~1 us per operation. The values are numpy's: the same IEEE operations, and hypot and arctan2
+    stay numpy's (``math.hypot`` rounds its own way, and numpy's arctan2 is SVML's on AVX-512 CPUs, not libm's)."""
     if all(isinstance(value, float | int) for value in (robot_x, robot_y, robot_yaw, goal_x, goal_y)):
         dx, dy = float(goal_x - robot_x), float(goal_y - robot_y)
-        return float(np.hypot(dx, dy)), float(wrap_angle(math.atan2(dy, dx) - robot_yaw))
+        return float(np.hypot(dx, dy)), float(wrap_angle(float(np.arctan2(dy, dx)) - robot_yaw))
     dx = np.subtract(goal_x, robot_x)
     dy = np.subtract(goal_y, robot_y)
     distance = np.hypot(dx, dy)

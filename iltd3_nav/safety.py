@@ -254,6 +254,15 @@ class Decision:
         """A goal is being pursued: commands go out on every decision (zeros included while faulted)."""
         return self.state not in (State.IDLE, State.REACHED)
 
+    @property
+    def held(self) -> bool | None:
+        """Whether the e-stop held the policy's command (blocked) or let it through (navigating), for the policy's
+        rotate recovery; None where no command of the policy went through the filter (a fault, goal reached, no
+        goal), so the caller keeps what it knew."""
+        if self.state in (State.NAVIGATING, State.BLOCKED):
+            return self.state == State.BLOCKED
+        return None
+
 
 Proposal = Callable[[tuple[float, float, float], tuple[float, float]], tuple[float, float]]
 """The policy: (pose (x, y, yaw), goal (x, y)) -> (v, w) in SI units."""

@@ -413,8 +413,9 @@ def test_the_policy_is_told_when_the_e_stop_held_its_last_command(ros_env, model
     held = []
     node.policy.act = lambda *args, **kwargs: held.append(kwargs["held"]) or (0.4, 0.0)  # full ahead
     blocked, open_ = scan_message(distance=0.25), scan_message(distance=3.0)  # 0.25 m: inside the stop distance
+    unusable = scan_message(distance=math.nan)  # a fault: the policy is not asked, and held stays as it was
     try:
-        for scan in (blocked, blocked, open_, open_, blocked):
+        for scan in (blocked, blocked, unusable, blocked, open_, open_, blocked):
             node.on_odom(odom_message())
             node.on_scan(scan)
         node.start_goal(40.0, 0.0, "odom")
@@ -423,8 +424,8 @@ def test_the_policy_is_told_when_the_e_stop_held_its_last_command(ros_env, model
     finally:
         node.destroy_node()
         rclpy.shutdown()
-    assert held == [False, True, True, False, False, False], "the last decision's state; a new goal forgets it"
-    assert [m.linear.x for m in recorder.sent] == [0.0, 0.0, 0.4, 0.4, 0.0, 0.4]
+    assert held == [False, True, True, True, False, False, False], "the last decision's; a new goal forgets it"
+    assert [m.linear.x for m in recorder.sent] == [0.0, 0.0, 0.0, 0.0, 0.4, 0.4, 0.0, 0.4]
 
 
 # --- the node's handlers called in-process (no DDS) ------------------------------------------------------

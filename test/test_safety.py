@@ -382,8 +382,10 @@ def test_obstacle_ahead_blocks_forward_but_allows_turning():
     sup = navigating(SafetyConfig(stop_distance=0.3))
     near = ScanReport(360, ahead=0.2, behind=math.inf, sees_behind=True)
     decision = sup.decide(0.0, near, lambda *_: (0.4, 0.7))
-    assert (decision.state, decision.v, decision.w) == (State.BLOCKED, 0.0, 0.7)
-    assert sup.decide(0.0, CLEAR, lambda *_: (0.4, 0.7)).state == State.NAVIGATING
+    assert (decision.state, decision.v, decision.w, decision.held) == (State.BLOCKED, 0.0, 0.7, True)
+    assert sup.decide(0.0, CLEAR, lambda *_: (0.4, 0.7)).held is False
+    bad = ScanReport(0, 0.0, 0.0, False, "scan has no usable beams")
+    assert sup.decide(0.0, bad, lambda *_: (0.4, 0.7)).held is None, "no command of the policy went through"
 
 
 def test_reversing_needs_a_clear_and_visible_rear():

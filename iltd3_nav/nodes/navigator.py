@@ -287,7 +287,8 @@ class NavigatorNode(ConfiguredNode):
         decision = self.supervisor.decide(now, report, lambda pose, goal: self.policy.act(
             ranges, *geometry, pose=pose, goal=goal, stamp=self.policy_stamp(msg, received),
             lidar_x_offset=self.lidar_x_offset, held=self.held, **self.scan_options))
-        self.held = decision.state == State.BLOCKED
+        if decision.held is not None:
+            self.held = decision.held
         self.send(decision)
 
     def policy_stamp(self, msg: LaserScan, received: float) -> float:
