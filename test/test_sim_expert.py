@@ -8,8 +8,9 @@ from iltd3_nav.sim.dwa import DWAController, teaching_dwa
 from iltd3_nav.sim.expert import CostField, ExpertController, teaching_expert
 from iltd3_nav.sim.world import load_world, world_from_dict
 
-ROOM = world_from_dict({"name": "room", "bounds": [0, 0, 8, 8], "time_limit": 40.0,
-                        "boxes": [[4, 4, 1.5, 1.5, 0]], "runs": [{"start": [1, 4, 0], "goal": [7, 4]}]})
+ROOM_SPEC = {"name": "room", "bounds": [0, 0, 8, 8], "time_limit": 40.0,
+             "boxes": [[4, 4, 1.5, 1.5, 0]], "runs": [{"start": [1, 4, 0], "goal": [7, 4]}]}
+ROOM = world_from_dict(ROOM_SPEC)
 
 
 def test_cost_field_goes_around_obstacles():
@@ -41,6 +42,21 @@ def test_expert_follows_goal_changes_under_autoreset():
         finished += int(np.sum(info["outcome"] == "reached"))
         assert not np.any(info["outcome"] == "collision")
     assert finished >= 3
+
+
+def test_dwa_starts_each_autoreset_episode_afresh():
+    """Training labels in autoresetting envs: a recovery under way must not carry into the next episode."""
+    env = VecNavEnv(world_from_dict({**ROOM_SPEC, "time_limit": 1.0}), 2, beams=90, seed=0)
+    obs, _ = env.reset()
+    dwa = DWAController()
+    dwa.reset(env)
+    obs, *_ = env.step(dwa.act(obs, env))
+    dwa.dwa._recovering[:] = 100  # both robots in a long recovery when their 1 s (10-step) episodes end
+    left = []
+    for _ in range(10):
+        obs, *_ = env.step(dwa.act(obs, env))
+        left.append(dwa.dwa._recovering.tolist())
+    assert left[8] == [91, 91] and left[9] == [0, 0], "the episode that began at step 10 starts without it"
 
 
 def test_dwa_avoids_the_box_using_only_the_scan():
@@ -100,7 +116,8 @@ def test_the_dwa_teacher_keeps_its_rules_in_a_world_without_discs():
 
 def test_the_teachers_label_depends_on_the_state_alone():
     env = VecNavEnv("train-3", 4, beams=90, seed=1)
-    obs, _ = env.reset(seed=1)
+    env.reset(seed=1)
+    obs, *_ = env.step(np.tile([-1.0, 0.0], (4, 1)))  # past an episode's first step, where DWA starts afresh
     previous = np.tile([0.5, -1.0], (4, 1))  # as if the robot had just turned hard right
     for controller, memoryless in ((teaching_expert(), True), (ExpertController(), False),
                                    (teaching_dwa(), True), (DWAController(), False)):

@@ -57,6 +57,13 @@ class DWA:
         self._recovering = np.zeros(num_envs, dtype=np.int64)
         self._turn = np.ones(num_envs)
 
+    def forget(self, envs: np.ndarray) -> None:
+        """Start ``envs`` (mask or indices) afresh: a new episode, so no previous command and no recovery."""
+        self.previous[envs] = 0.0
+        self._standing[envs] = 0
+        self._recovering[envs] = 0
+        self._turn[envs] = 1.0
+
     def _squared_distances(self, others: np.ndarray) -> np.ndarray:
         """Squared distances (E, K, T, N) from every rollout step to points ``others`` (E, 1 or T, N, 2), per
         coordinate: a numpy reduction over a length-2 axis is several times slower."""
@@ -142,6 +149,7 @@ class DWAController:
     def act(self, obs: np.ndarray, env) -> np.ndarray:
         if self.dwa is None:
             self.reset(env)
+        self.dwa.forget(env.steps == 0)  # an autoresetting env (training's labelling) started a new episode
         ranges = np.empty((env.num_envs, self.bins))
         for beams in np.unique(env.beams):
             group = np.flatnonzero(env.beams == beams)
