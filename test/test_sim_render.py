@@ -1,5 +1,6 @@
 """`iltd3 render`: world pictures and driven episodes as PNG and GIF."""
 
+import pytest
 import yaml
 
 from iltd3_nav.sim import render
@@ -47,3 +48,21 @@ def test_no_moving_and_failures_draw_the_static_map_and_only_the_runs_that_faile
     assert trajectories[0].obstacles.shape[1] == 0, "driven without the disc"
     assert render.main(argv) == 0
     assert len(drawn[1][0].moving) == 1 and [t.run for t in drawn[1][1]] == [0, 1]
+
+
+def test_safety_drives_a_model_through_the_navigators_safety_layer(tmp_path, capsys, monkeypatch):
+    export = pytest.importorskip("iltd3_nav.export")
+    from iltd3_nav import evaluation
+
+    path = export.export_random_policy(tmp_path / "random.pt")
+    asked = []
+    real = evaluation.make_controller
+    monkeypatch.setattr(evaluation, "make_controller", lambda **kwargs: asked.append(kwargs) or real(**kwargs))
+    world = tmp_path / "room.yaml"
+    world.write_text(yaml.safe_dump({**ROOM, "time_limit": 1.0}))
+    assert render.main(["--world", str(world), "--model", str(path), "--safety", "--beams", "90",
+                        "-o", str(tmp_path / "safe.png")]) == 0
+    assert asked[0]["safety"] is True and "run 0:" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        render.main(["--controller", "dwa", "--safety"])
+    assert "--safety needs --model" in capsys.readouterr().err

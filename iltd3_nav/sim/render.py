@@ -117,6 +117,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--runs", default="0", help="run indices to drive, e.g. '0,3,7' or '0-9' (default: 0)")
     parser.add_argument("--no-moving", action="store_true",
                         help="remove the world's moving obstacles (same runs), as `iltd3 evaluate --no-moving`")
+    parser.add_argument("--safety", action="store_true",
+                        help="with --model: drive through the navigator's safety layer, as `iltd3 evaluate --safety`")
     parser.add_argument("--failures", action="store_true",
                         help="draw only the runs that did not reach their goal (all are still listed)")
     parser.add_argument("--beams", type=int, default=1800, help="lidar beams (default: 1800)")
@@ -125,6 +127,8 @@ def main(argv: list[str]) -> int:
                         help="PNG to write (default: out/render.png)")
     parser.add_argument("--gif", type=Path, help="also animate the first drawn run into this GIF")
     args = parser.parse_args(argv)
+    if args.safety and args.model is None:
+        parser.error("--safety needs --model")
     try:
         world = load_world(args.world)
         if args.no_moving:
@@ -133,7 +137,7 @@ def main(argv: list[str]) -> int:
             print(save_png(world, [], args.output, runs=True))
             return 0
         indices = _parse_runs(args.runs, len(world.runs))
-        controller = make_controller(baseline=args.controller, model=args.model)
+        controller = make_controller(baseline=args.controller, model=args.model, safety=args.safety)
         trajectories = run_episodes(controller, world, indices, beams=args.beams, seed=args.seed)
     except (WorldError, ValueError, EvaluationError) as exc:
         print(f"iltd3 render: {exc}", file=sys.stderr)
