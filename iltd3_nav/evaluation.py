@@ -17,7 +17,7 @@ import sys
 from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -27,6 +27,9 @@ from iltd3_nav.sim.dwa import DWAController, teaching_dwa
 from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
 from iltd3_nav.sim.expert import ExpertController, teaching_expert
 from iltd3_nav.sim.world import World, WorldError, load_world
+
+if TYPE_CHECKING:
+    from iltd3_nav.runtime import NavigationPolicy  # torch: imported lazily where a model is loaded
 
 
 class EvaluationError(ValueError):
@@ -103,7 +106,7 @@ class PolicyController:
                 actions[i] = env.robot.limits.to_normalized(*self.command(i, policy, env))
         return actions
 
-    def command(self, i: int, policy, env: VecNavEnv) -> tuple[float, float]:
+    def command(self, i: int, policy: NavigationPolicy, env: VecNavEnv) -> tuple[float, float]:
         """(v, w) for env ``i``: the policy's own."""
         return policy.act(env.scan(i), *scan_geometry(env, i), pose=tuple(env.odom_pose[i]), goal=tuple(env.goal[i]),
                           stamp=float(env.elapsed[i]))
@@ -128,7 +131,7 @@ class SupervisedController(PolicyController):
             supervisor.set_goal(float(goal[0]), float(goal[1]))
         self.held = np.zeros(env.num_envs, dtype=bool)
 
-    def command(self, i: int, policy, env: VecNavEnv) -> tuple[float, float]:
+    def command(self, i: int, policy: NavigationPolicy, env: VecNavEnv) -> tuple[float, float]:
         now, scan, geometry, supervisor = float(env.elapsed[i]), env.scan(i), scan_geometry(env, i), self.supervisors[i]
         supervisor.on_odometry(now, *(float(value) for value in env.odom_pose[i]))
         supervisor.on_scan(now)
