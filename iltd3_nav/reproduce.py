@@ -107,15 +107,19 @@ def _cell(stat: dict | None, scale: float = 1.0, digits: int = 1) -> str:
 
 
 def markdown_table(rows: list[dict], settings: dict) -> str:
+    safety = settings.get("safety", False)  # a last column: the learned models behind the navigator's safety layer
     lines = [
-        "| Method | Seeds | Success (%) | Avg time (s, successful) | Avg reward | Collisions | Timeouts |",
-        "|---|---|---|---|---|---|---|",
+        "| Method | Seeds | Success (%) | Avg time (s, successful) | Avg reward | Collisions | Timeouts |"
+        + (" Success behind the safety layer (%) |" if safety else ""),
+        "|---|---|---|---|---|---|---|" + ("---|" if safety else ""),
     ]
     for row in rows:
         s = row["summary"]
+        behind = row.get("safety_summary")
         lines.append(f"| {LABELS[row['method']]} | {len(row['per_seed'])} | {_cell(s['success_rate'], 100)} | "
                      f"{_cell(s['avg_time_s'])} | {_cell(s['avg_reward'], digits=0)} | "
-                     f"{_cell(s['collisions'])} | {_cell(s['timeouts'])} |")
+                     f"{_cell(s['collisions'])} | {_cell(s['timeouts'])} |"
+                     + (f" {_cell(behind['success_rate'], 100) if behind else '-'} |" if safety else ""))
     lines += ["", f"Mean ± sample std over seeds; {settings['eval_episodes']} test runs each "
                   f"({settings['beams']} beams). Command: `{settings['command']}`; wall-clock "
                   f"{settings['wall_clock_s'] / 60:.1f} min on {settings['machine']}; git {settings['git_revision']}."]
@@ -191,6 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-episodes", type=int, default=50, help="test runs per evaluation")
     parser.add_argument("--beams", type=int, default=1800, help="evaluation lidar beams")
     parser.add_argument("--baselines", nargs="*", choices=BASELINES, default=list(TABLE_BASELINES))
+    parser.add_argument("--safety", action="store_true",
+                        help="also evaluate each learned model behind the navigator's safety layer (as `iltd3 "
+                             "evaluate --safety`): a last column, the paper's columns unchanged")
     parser.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="run folders")
     parser.add_argument("--out", type=Path, default=Path("results"), help="where the tables and figures go")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
@@ -220,12 +227,16 @@ def main(argv: list[str]) -> int:
                 model = train_run(algorithm, seed, args.runs / f"{algorithm}-s{seed}", run, agent, args.progress)
                 train_s = time.monotonic() - t0
                 summary, trajectories = evaluate_controller(PolicyController(model), args)
+                behind = (evaluate_controller(make_controller(model=model, safety=True), args)[0]
+                          if args.safety else None)
                 per_seed.append({"seed": seed, "train_eval_wall_s": round(time.monotonic() - t0, 1),
-                                 "train_wall_s": round(train_s, 1), "model": str(model), **summary})
+                                 "train_wall_s": round(train_s, 1), "model": str(model), **summary,
+                                 **({"safety": behind} if behind else {})})
                 print(f"{LABELS[algorithm]} seed {seed}: {json.dumps(summary)}", file=sys.stderr)
                 if seed == args.seeds[0]:
                     save_png(world, trajectories, args.out / f"trajectories_{algorithm}.png")
-            rows.append({"method": algorithm, "per_seed": per_seed, "summary": summarize(per_seed)})
+            rows.append({"method": algorithm, "per_seed": per_seed, "summary": summarize(per_seed),
+                         **({"safety_summary": summarize([s["safety"] for s in per_seed])} if args.safety else {})})
         for baseline in args.baselines:
             summary, trajectories = evaluate_controller(make_controller(baseline), args)
             rows.append({"method": baseline, "per_seed": [summary], "summary": summarize([summary])})
@@ -238,6 +249,7 @@ def main(argv: list[str]) -> int:
                 "demo_steps": args.demo_steps, "dagger_rounds": args.dagger_rounds, "num_envs": args.num_envs,
                 "teacher": args.teacher, "recovery": args.recovery, "bc_mode_width": args.bc_mode_width,
                 "max_minutes_per_run": args.max_minutes, "eval_episodes": args.eval_episodes, "beams": args.beams,
+                "safety": args.safety,
                 "wall_clock_s": round(time.monotonic() - started, 1), "git_revision": revision,
                 "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, 1 torch thread",
                 "finished_at": datetime.now(UTC).isoformat(timespec="seconds")}

@@ -251,9 +251,12 @@ def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_
     argv = ["--algos", "il", "td3", "--seeds", "0", "1", "--episodes", "2", "--demo-steps", "15",
             "--dagger-rounds", "0", "--num-envs", "2", "--eval-episodes", "2", "--beams", "72",
             "--baselines", "dwa", "--runs", str(tmp_path / "runs"), "--out", str(out), "--no-progress",
-            "--bc-mode-width", "0.3", "--recovery", "--teacher", "dwa"]
+            "--bc-mode-width", "0.3", "--safety", "--recovery", "--teacher", "dwa"]
     assert reproduce_main(argv) == 0
     table = json.loads((out / "table2.json").read_text())
+    assert table["settings"]["safety"] is True and table["rows"][0]["safety_summary"]["success_rate"]["n"] == 2
+    assert all(s["safety"]["episodes"] == 2 for row in table["rows"][:2] for s in row["per_seed"])
+    assert "safety_summary" not in table["rows"][2], "the baselines have no navigator in front of them"
     assert [r["method"] for r in table["rows"]] == ["il", "td3", "dwa"]
     td3 = table["rows"][1]
     assert [s["seed"] for s in td3["per_seed"]] == [0, 1] and td3["summary"]["success_rate"]["n"] == 2
@@ -266,6 +269,7 @@ def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_
     assert checkpoint["run"]["teacher"] == "dwa" and checkpoint["run"]["recovery"] is True
     md = (out / "table2.md").read_text()
     assert "| TD3 | 2 |" in md and "DWA" in md and "iltd3 reproduce --algos il td3" in md
+    assert "Success behind the safety layer (%) |" in md and md.splitlines()[4].endswith("| - |"), "DWA's row"
     for name in ("reward_curves.png", "trajectories_il.png", "trajectories_td3.png", "trajectories_dwa.png"):
         assert (out / name).stat().st_size > 1000
     # A second call reuses the finished runs instead of training again.
