@@ -5,8 +5,9 @@ is reused, an unfinished one is resumed, one trained with other settings is refu
 it on the test world's fixed runs, evaluates the DWA, expert and both teachers' baselines on the same runs, and
 writes to ``--out``: ``table2.md`` / ``table2.json`` (mean and spread over seeds, which the paper does not give,
 plus every per-seed figure), ``reward_curves.png`` (training reward per episode, like the paper's Figure 1) and
-``trajectories_<method>.png`` (the first seed's test runs). Flags scale episodes and seeds down to fit a budget;
-the JSON records the exact settings and the wall-clock.
+``trajectories_<method>.png`` (the first seed's test runs). ``--safety`` also evaluates each learned model behind
+the navigator's safety layer (a last column). Flags scale episodes and seeds down to fit a budget; the JSON records
+the exact settings and the wall-clock.
 """
 
 from __future__ import annotations
@@ -232,7 +233,8 @@ def main(argv: list[str]) -> int:
                 per_seed.append({"seed": seed, "train_eval_wall_s": round(time.monotonic() - t0, 1),
                                  "train_wall_s": round(train_s, 1), "model": str(model), **summary,
                                  **({"safety": behind} if behind else {})})
-                print(f"{LABELS[algorithm]} seed {seed}: {json.dumps(summary)}", file=sys.stderr)
+                print(f"{LABELS[algorithm]} seed {seed}: {json.dumps(summary)}"
+                      + (f"; behind the safety layer {json.dumps(behind)}" if behind else ""), file=sys.stderr)
                 if seed == args.seeds[0]:
                     save_png(world, trajectories, args.out / f"trajectories_{algorithm}.png")
             rows.append({"method": algorithm, "per_seed": per_seed, "summary": summarize(per_seed),
