@@ -6,13 +6,21 @@ runtime uses (in alternating blocks, so both see the same machine load; the rati
 the baseline in the same run, re-running the whole H-step window through the TorchScript actor and critic at
 every decision (what the streaming state avoids).
 
-    python bench/policy_latency.py [--model models/iltd3.pt] [--calls 3000] [--beams 1800]
+``--against DIR`` adds a before/after comparison of code, not engines: the model's numpy ``act()`` with this
+checkout's ``iltd3_nav`` and with the one in DIR (another checkout, e.g. ``git worktree add /tmp/base HEAD~3``),
+each in a worker process of its own, in alternating blocks, so both see the same machine load (on a noisy machine
+two separate runs differ by more than most changes do).
+
+    python bench/policy_latency.py [--model models/iltd3.pt] [--calls 3000] [--beams 1800] [--against DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import subprocess
+import sys
 import tempfile
 import time
 import warnings
@@ -82,6 +90,68 @@ def window_rerun(history: int) -> Callable[[int], None]:
     return decide
 
 
+def test_scans(beams: int) -> np.ndarray:
+    """The scans every timing uses: 64 random ones, every 50th beam without a return (inf)."""
+    ranges = np.random.default_rng(0).uniform(0.2, 12.0, (64, beams)).astype(np.float32)
+    ranges[:, ::50] = np.inf
+    return ranges
+
+
+def worker(model: Path, beams: int, lidar_x_offset: float) -> int:
+    """``--worker``: time blocks of 10 Hz ``act()`` calls on request (stdin: "start count"; stdout: the
+    microseconds per call), with whichever ``iltd3_nav`` this process imports (its folder is the first line)."""
+    import iltd3_nav
+
+    torch.set_num_threads(1)
+    policy, ranges = NavigationPolicy.load(model), test_scans(beams)
+    increment = 2 * math.pi / beams
+    print(Path(iltd3_nav.__file__).resolve().parent, flush=True)
+    for line in sys.stdin:
+        start, count = (int(x) for x in line.split())
+        out = []
+        for i in range(start, start + count):
+            t0 = time.perf_counter()
+            policy.act(ranges[i % 64], -math.pi, increment, 0.1, 12.0, pose=(0.0, 0.0, 0.1 * i), goal=(3.0, 4.0),
+                       stamp=i * 0.1, lidar_x_offset=lidar_x_offset)
+            out.append((time.perf_counter() - t0) * 1e6)
+        print(" ".join(f"{us:.2f}" for us in out), flush=True)
+    return 0
+
+
+def compare_trees(model: Path, against: Path, args: argparse.Namespace) -> None:
+    """The model's act() with this checkout's code and with ``against``'s, alternating blocks across two workers."""
+    command = [sys.executable, __file__, "--worker", str(model), "--beams", str(args.beams),
+               "--lidar-x-offset", str(args.lidar_x_offset)]
+    trees = {"this checkout": os.environ.get("PYTHONPATH", ""),
+             str(against): os.pathsep.join(filter(None, [str(against), os.environ.get("PYTHONPATH", "")]))}
+    workers = {name: subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                      env={**os.environ, "PYTHONPATH": path}) for name, path in trees.items()}
+
+    def block(name: str, start: int, count: int) -> list[float]:
+        workers[name].stdin.write(f"{start} {count}\n")
+        workers[name].stdin.flush()
+        return [float(x) for x in workers[name].stdout.readline().split()]
+
+    try:
+        packages = {name: proc.stdout.readline().strip() for name, proc in workers.items()}
+        for name in workers:
+            block(name, 0, 200)  # warm-up
+        us: dict[str, list[float]] = {name: [] for name in workers}
+        for start in range(0, args.calls, BLOCK):
+            for name in workers:
+                us[name] += block(name, start, min(BLOCK, args.calls - start))
+    finally:
+        for proc in workers.values():
+            proc.stdin.close()
+            proc.wait()
+    print(f"act() of {model}, 10 Hz scans, numpy engine, {args.calls} calls per tree in alternating blocks of "
+          f"{BLOCK} (two worker processes), median / p90 / p99 us:")
+    for name, values in us.items():
+        print(f"  {name:<36} {stats(np.array(values))}   (iltd3_nav from {packages[name]})")
+    this, other = (float(np.median(values)) for values in us.values())
+    print(f"  ratio {against} / this checkout (median): {other / this:4.2f}x")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", type=Path, help="also time this exported model")
@@ -89,13 +159,18 @@ def main() -> int:
     parser.add_argument("--beams", type=int, default=1800)
     parser.add_argument("--lidar-x-offset", type=float, default=0.0,
                         help="m the lidar sits ahead of the base centre (non-zero: the per-scan binning path)")
+    parser.add_argument("--against", type=Path,
+                        help="another checkout's root: compare act() with its iltd3_nav (of --model, else il-td3)")
+    parser.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.worker:
+        return worker(args.worker, args.beams, args.lidar_x_offset)
+    if args.against and not (args.against / "iltd3_nav" / "runtime.py").is_file():
+        parser.error(f"--against {args.against}: no iltd3_nav/runtime.py there")
     torch.set_num_threads(1)
-    rng = np.random.default_rng(0)
-    ranges = rng.uniform(0.2, 12.0, (64, args.beams)).astype(np.float32)
-    ranges[:, ::50] = np.inf
+    ranges = test_scans(args.beams)
     increment = 2 * math.pi / args.beams
-    obs = rng.uniform(-1, 1, (64, 38)).astype(np.float32)
+    obs = np.random.default_rng(1).uniform(-1, 1, (64, 38)).astype(np.float32)
     with tempfile.TemporaryDirectory() as tmp:
         models = {a: export_random_policy(Path(tmp) / f"{a}.pt", algorithm=a) for a in ALGORITHMS}
         if args.model:
@@ -120,6 +195,8 @@ def main() -> int:
             us = timings([lambda i, policy=policy: policy.decide(obs[i % 64], i * 0.1) for policy in policies],
                          args.calls)
             print(row("decide only (no perception)", us, baseline if name == "il-td3" else None))
+        if args.against:
+            compare_trees(args.model or models["il-td3"], args.against, args)
     return 0
 
 
