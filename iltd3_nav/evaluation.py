@@ -121,6 +121,7 @@ class SupervisedController(PolicyController):
     def __init__(self, path: str | Path) -> None:
         super().__init__(path)
         self.name = f"{self.path.name} + safety"
+        self.decisions = self.held_decisions = 0  # over every episode driven: how often the e-stop stepped in
 
     def reset(self, env: VecNavEnv) -> None:
         super().reset(env)
@@ -141,6 +142,8 @@ class SupervisedController(PolicyController):
             scan, *geometry, pose=pose, goal=goal, stamp=now, held=bool(self.held[i])))
         if decision.held is not None:
             self.held[i] = decision.held
+        self.decisions += 1
+        self.held_decisions += decision.held is True
         return decision.v, decision.w
 
 
@@ -318,4 +321,7 @@ def main(argv: list[str]) -> int:
     print(f"  collisions       {result.collisions} ({result.collisions - len(rammed)} with the static map, "
           f"{len(rammed)} with a moving disc, {stood} of those while the robot stood)")
     print(f"  timeouts         {result.timeouts}")
+    if isinstance(controller, SupervisedController):
+        print(f"  safety layer     the e-stop held {controller.held_decisions} of {controller.decisions} decisions "
+              f"({100 * controller.held_decisions / max(controller.decisions, 1):.1f} %)")
     return 0

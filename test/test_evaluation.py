@@ -161,6 +161,16 @@ def test_behind_the_safety_layer_a_model_stops_short_of_the_box_and_its_rule_tur
         controller.policy._decision = FullAheadStep(controller.policy._decision)
         (runs[type(controller)],) = evaluation.run_episodes(controller, world, [0], beams=360)
     assert runs[PolicyController].outcome == "collision"
+    assert 0 < controller.held_decisions < controller.decisions == len(runs[SupervisedController].poses) - 1
     guarded = runs[SupervisedController]
     assert guarded.outcome == "timeout" and guarded.min_clearance > 0.0
     assert np.ptp(np.unwrap(guarded.poses[:, 2])) > 1.0, "held for 0.9 s, its rule turned it in place"
+
+
+def test_cli_safety_says_how_often_the_e_stop_held(room_file, tmp_path, capsys):
+    export = pytest.importorskip("iltd3_nav.export")
+    path = export.export_random_policy(tmp_path / "random.pt")
+    assert evaluation.main(["--model", str(path), "--safety", "--world", str(room_file), "--episodes", "1",
+                            "--beams", "90", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "behind the safety layer on" in out and "the e-stop held" in out and "decisions (" in out
