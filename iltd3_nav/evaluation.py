@@ -118,15 +118,22 @@ class SupervisedController(PolicyController):
     it did (``NavigationPolicy.act(held=)``), as ``ros2 run iltd3_nav navigator`` does. The paper's table
     evaluates the policy alone; this is what the deployed stack does in the same runs."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, stop_distance: float = SafetyConfig.stop_distance,
+                 stop_half_width: float = SafetyConfig.stop_half_width) -> None:
         super().__init__(path)
         self.name = f"{self.path.name} + safety"
+        try:  # refused here, with the navigator's own message, rather than when the first episode starts
+            SafetyConfig(stop_distance=stop_distance, stop_half_width=stop_half_width)
+        except ValueError as error:
+            raise EvaluationError(str(error)) from None
+        self.stop_distance, self.stop_half_width = stop_distance, stop_half_width  # the navigator's parameters
         self.decisions = self.held_decisions = 0  # over every episode driven: how often the e-stop stepped in
 
     def reset(self, env: VecNavEnv) -> None:
         super().reset(env)
         # as the node: the model's limits, and the goal counts as reached where the world says so
-        self.config = SafetyConfig(limits=self.policy.limits, goal_tolerance=env.world.goal_tolerance)
+        self.config = SafetyConfig(limits=self.policy.limits, goal_tolerance=env.world.goal_tolerance,
+                                   stop_distance=self.stop_distance, stop_half_width=self.stop_half_width)
         self.supervisors = [Supervisor(self.config) for _ in range(env.num_envs)]
         for supervisor, goal in zip(self.supervisors, env.goal, strict=True):
             supervisor.set_goal(float(goal[0]), float(goal[1]))
@@ -179,11 +186,12 @@ teacher), DWA told where the discs will be (the DWA teacher, ``iltd3 train --tea
 its rotate recovery (what it labels with ``--recovery``), and with the policy's rule in its place."""
 
 
-def make_controller(baseline: str | None = None, model: str | Path | None = None, safety: bool = False) -> Controller:
-    """The controller a CLI asked for: an exported model file (``safety``: behind the navigator's safety layer),
-    or one of ``BASELINES``."""
+def make_controller(baseline: str | None = None, model: str | Path | None = None, safety: bool = False,
+                    **safety_params: float) -> Controller:
+    """The controller a CLI asked for: an exported model file (``safety``: behind the navigator's safety layer,
+    with ``safety_params`` such as ``stop_distance``), or one of ``BASELINES``."""
     if model is not None:
-        return SupervisedController(model) if safety else PolicyController(model)
+        return SupervisedController(model, **safety_params) if safety else PolicyController(model)
     if baseline not in BASELINES:
         raise EvaluationError(f"unknown baseline {baseline!r}: use one of {', '.join(BASELINES)}, or --model PATH")
     return BASELINES[baseline]()
@@ -287,6 +295,11 @@ def main(argv: list[str]) -> int:
                         help="with --model: drive through the navigator's safety layer at its default parameters "
                              "(e-stop at 0.3 m of travel; the model's rotate recovery told when it holds the robot), "
                              "as `ros2 run iltd3_nav navigator` does")
+    parser.add_argument("--stop-distance", type=float,
+                        help=f"with --safety: the navigator's stop_distance, m (default {SafetyConfig.stop_distance})")
+    parser.add_argument("--stop-half-width", type=float,
+                        help=f"with --safety: the navigator's stop_half_width, m (default "
+                             f"{SafetyConfig.stop_half_width})")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -294,8 +307,12 @@ def main(argv: list[str]) -> int:
         parser.error("need --episodes >= 1, --beams >= 8, --noise >= 0, 0 <= --dropout <= 1, --latency >= 0")
     if args.safety and args.model is None:
         parser.error("--safety needs --model (the baselines have no navigator in front of them)")
+    safety_params = {name: value for name, value in (("stop_distance", args.stop_distance),
+                                                     ("stop_half_width", args.stop_half_width)) if value is not None}
+    if safety_params and not args.safety:
+        parser.error("--stop-distance and --stop-half-width set the safety layer: add --safety")
     try:
-        controller = make_controller(args.baseline, args.model, args.safety)
+        controller = make_controller(args.baseline, args.model, args.safety, **safety_params)
         world = load_world(args.world)
         if args.no_moving:
             world = replace(world, moving=())

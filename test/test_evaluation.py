@@ -165,6 +165,10 @@ def test_behind_the_safety_layer_a_model_stops_short_of_the_box_and_its_rule_tur
     guarded = runs[SupervisedController]
     assert guarded.outcome == "timeout" and guarded.min_clearance > 0.0
     assert np.ptp(np.unwrap(guarded.poses[:, 2])) > 1.0, "held for 0.9 s, its rule turned it in place"
+    unguarded = make_controller(model=path, safety=True, stop_distance=0.0)  # the navigator's e-stop switched off
+    unguarded.policy._decision = FullAheadStep(unguarded.policy._decision)
+    (run,) = evaluation.run_episodes(unguarded, world, [0], beams=360)
+    assert run.outcome == "collision" and unguarded.held_decisions == 0
 
 
 def test_cli_safety_says_how_often_the_e_stop_held(room_file, tmp_path, capsys):
@@ -174,3 +178,8 @@ def test_cli_safety_says_how_often_the_e_stop_held(room_file, tmp_path, capsys):
                             "--beams", "90", "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "behind the safety layer on" in out and "the e-stop held" in out and "decisions (" in out
+    with pytest.raises(SystemExit):
+        evaluation.main(["--model", str(path), "--stop-distance", "0.5"])
+    assert "add --safety" in capsys.readouterr().err
+    assert evaluation.main(["--model", str(path), "--safety", "--stop-half-width", "-1", "--json"]) == 2
+    assert "stop_half_width must be a number >= 0" in capsys.readouterr().err
