@@ -97,22 +97,28 @@ def test_scans(beams: int) -> np.ndarray:
     return ranges
 
 
+def act_call(policy: NavigationPolicy, ranges: np.ndarray, lidar_x_offset: float,
+             period: float = 0.1) -> Callable[[int], tuple[float, float]]:
+    """The timed call: ``act()`` on test scan ``i`` at ``i * period`` s, the robot turning, the goal fixed."""
+    increment = 2 * math.pi / ranges.shape[-1]
+    return lambda i: policy.act(ranges[i % 64], -math.pi, increment, 0.1, 12.0, pose=(0.0, 0.0, 0.1 * i),
+                                goal=(3.0, 4.0), stamp=i * period, lidar_x_offset=lidar_x_offset)
+
+
 def worker(model: Path, beams: int, lidar_x_offset: float) -> int:
     """``--worker``: time blocks of 10 Hz ``act()`` calls on request (stdin: "start count"; stdout: the
     microseconds per call), with whichever ``iltd3_nav`` this process imports (its folder is the first line)."""
     import iltd3_nav
 
     torch.set_num_threads(1)
-    policy, ranges = NavigationPolicy.load(model), test_scans(beams)
-    increment = 2 * math.pi / beams
+    call = act_call(NavigationPolicy.load(model), test_scans(beams), lidar_x_offset)
     print(Path(iltd3_nav.__file__).resolve().parent, flush=True)
     for line in sys.stdin:
         start, count = (int(x) for x in line.split())
         out = []
         for i in range(start, start + count):
             t0 = time.perf_counter()
-            policy.act(ranges[i % 64], -math.pi, increment, 0.1, 12.0, pose=(0.0, 0.0, 0.1 * i), goal=(3.0, 4.0),
-                       stamp=i * 0.1, lidar_x_offset=lidar_x_offset)
+            call(i)
             out.append((time.perf_counter() - t0) * 1e6)
         print(" ".join(f"{us:.2f}" for us in out), flush=True)
     return 0
@@ -169,7 +175,6 @@ def main() -> int:
         parser.error(f"--against {args.against}: no iltd3_nav/runtime.py there")
     torch.set_num_threads(1)
     ranges = test_scans(args.beams)
-    increment = 2 * math.pi / args.beams
     obs = np.random.default_rng(1).uniform(-1, 1, (64, 38)).astype(np.float32)
     with tempfile.TemporaryDirectory() as tmp:
         models = {a: export_random_policy(Path(tmp) / f"{a}.pt", algorithm=a) for a in ALGORITHMS}
@@ -186,9 +191,8 @@ def main() -> int:
             for label, period in (("act, 10 Hz scans (every call steps)", 0.1), ("act, 40 Hz scans", 0.025)):
                 for policy in policies:
                     policy.reset()
-                us = timings([lambda i, p=period, policy=policy: policy.act(
-                    ranges[i % 64], -math.pi, increment, 0.1, 12.0, pose=(0.0, 0.0, 0.1 * i), goal=(3.0, 4.0),
-                    stamp=i * p, lidar_x_offset=args.lidar_x_offset) for policy in policies], args.calls)
+                us = timings([act_call(policy, ranges, args.lidar_x_offset, period) for policy in policies],
+                             args.calls)
                 print(row(label, us))
             for policy in policies:
                 policy.reset()

@@ -123,21 +123,18 @@ class SupervisedController(PolicyController):
         super().__init__(path)
         self.name = f"{self.path.name} + safety"
         try:  # refused here, with the navigator's own message, rather than when the first episode starts
-            SafetyConfig(stop_distance=stop_distance, stop_half_width=stop_half_width)
+            self.config = SafetyConfig(stop_distance=stop_distance, stop_half_width=stop_half_width)
         except ValueError as error:
             raise EvaluationError(str(error)) from None
-        self.stop_distance, self.stop_half_width = stop_distance, stop_half_width  # the navigator's parameters
         self.decisions = self.held_decisions = 0  # over every episode driven: how often the e-stop stepped in
 
     def reset(self, env: VecNavEnv) -> None:
         super().reset(env)
         # as the node: the model's limits, and the goal counts as reached where the world says so
-        self.config = SafetyConfig(limits=self.policy.limits, goal_tolerance=env.world.goal_tolerance,
-                                   stop_distance=self.stop_distance, stop_half_width=self.stop_half_width)
+        self.config = replace(self.config, limits=self.policy.limits, goal_tolerance=env.world.goal_tolerance)
         self.supervisors = [Supervisor(self.config) for _ in range(env.num_envs)]
         for supervisor, goal in zip(self.supervisors, env.goal, strict=True):
             supervisor.set_goal(float(goal[0]), float(goal[1]))
-        self.held = np.zeros(env.num_envs, dtype=bool)
 
     def command(self, i: int, policy: NavigationPolicy, env: VecNavEnv) -> tuple[float, float]:
         now, scan, geometry, supervisor = float(env.elapsed[i]), env.scan(i), scan_geometry(env, i), self.supervisors[i]
@@ -146,9 +143,7 @@ class SupervisedController(PolicyController):
         report = inspect_scan(scan, *geometry, stop_half_width=self.config.stop_half_width,
                               stop_distance=self.config.stop_distance)
         decision = supervisor.decide(now, report, lambda pose, goal: policy.act(
-            scan, *geometry, pose=pose, goal=goal, stamp=now, held=bool(self.held[i])))
-        if decision.held is not None:
-            self.held[i] = decision.held
+            scan, *geometry, pose=pose, goal=goal, stamp=now, held=supervisor.held))
         self.decisions += 1
         self.held_decisions += decision.held is True
         return decision.v, decision.w

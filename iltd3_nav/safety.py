@@ -285,6 +285,9 @@ class Supervisor:
         self._scan_time = -math.inf
         self._last: tuple[State, str] = (State.IDLE, "no goal")
         self._command = (0.0, 0.0, -math.inf)  # v, w, time of the last command sent
+        self.held = False
+        """Whether the e-stop held the last policy command that went through the filter (``Decision.held``), for
+        the policy's rotate recovery (``NavigationPolicy.act(held=)``); a new goal clears it."""
 
     # --- inputs -------------------------------------------------------------------------------------
     def set_goal(self, x: float, y: float, frame: str = "") -> bool:
@@ -305,6 +308,7 @@ class Supervisor:
         self.goal = (float(x), float(y))
         self._goal_frame = frame
         self._reached = False
+        self.held = False
         return True
 
     def cancel(self) -> None:
@@ -414,4 +418,7 @@ class Supervisor:
         changed = (state, detail) != self._last
         self._last = (state, detail)
         self._command = (v, w, now)
-        return Decision(v, w, state, detail, self.distance, changed)
+        decision = Decision(v, w, state, detail, self.distance, changed)
+        if decision.held is not None:
+            self.held = decision.held
+        return decision

@@ -195,7 +195,6 @@ class NavigatorNode(ConfiguredNode):
         self.create_timer(WATCHDOG_PERIOD, self.on_watchdog)
         self.create_timer(STATUS_PERIOD, self.publish_status)
         self.latest_scan: tuple[LaserScan, float] | None = None  # with its receive time
-        self.held = False  # the last decision's e-stop held the robot: the policy's rotate recovery counts it
         self.period_mode = get("control_mode") == "period"
         if self.period_mode:
             self.create_timer(float(self.policy.metadata["control_period"]), self.on_control_timer)
@@ -269,7 +268,6 @@ class NavigatorNode(ConfiguredNode):
             self.get_logger().debug(f"goal ({x:.2f}, {y:.2f}) in '{frame}' again: unchanged")
             return
         self.policy.reset()  # a new goal is a new episode: no history from the last one
-        self.held = False
         self.get_logger().info(f"new goal ({x:.2f}, {y:.2f}) in '{frame}'")
 
     # --- decisions ----------------------------------------------------------------------------------
@@ -286,9 +284,7 @@ class NavigatorNode(ConfiguredNode):
             report = ScanReport(0, 0.0, 0.0, False, f"unreadable scan: {type(error).__name__}: {error}")
         decision = self.supervisor.decide(now, report, lambda pose, goal: self.policy.act(
             ranges, *geometry, pose=pose, goal=goal, stamp=self.policy_stamp(msg, received),
-            lidar_x_offset=self.lidar_x_offset, held=self.held, **self.scan_options))
-        if decision.held is not None:
-            self.held = decision.held
+            lidar_x_offset=self.lidar_x_offset, held=self.supervisor.held, **self.scan_options))
         self.send(decision)
 
     def policy_stamp(self, msg: LaserScan, received: float) -> float:

@@ -52,10 +52,11 @@ class DWA:
         self.previous = np.zeros((0, 2))
 
     def reset(self, num_envs: int) -> None:
-        self.previous = np.zeros((num_envs, 2))
-        self._standing = np.zeros(num_envs, dtype=np.int64)
-        self._recovering = np.zeros(num_envs, dtype=np.int64)
-        self._turn = np.ones(num_envs)
+        self.previous = np.empty((num_envs, 2))
+        self._standing = np.empty(num_envs, dtype=np.int64)
+        self._recovering = np.empty(num_envs, dtype=np.int64)
+        self._turn = np.empty(num_envs)
+        self.forget(slice(None))
 
     def forget(self, envs: np.ndarray) -> None:
         """Start ``envs`` (mask or indices) afresh: a new episode, so no previous command and no recovery."""
