@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 from iltd3_nav.recovery import RotateRecovery
-from iltd3_nav.safety import SafetyConfig, Supervisor, inspect_scan
+from iltd3_nav.safety import SafetyConfig, Supervisor
 from iltd3_nav.sim.dwa import DWAController, teaching_dwa
 from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
 from iltd3_nav.sim.expert import ExpertController, teaching_expert
@@ -137,13 +137,10 @@ class SupervisedController(PolicyController):
             supervisor.set_goal(float(goal[0]), float(goal[1]))
 
     def command(self, i: int, policy: NavigationPolicy, env: VecNavEnv) -> tuple[float, float]:
-        now, scan, geometry, supervisor = float(env.elapsed[i]), env.scan(i), scan_geometry(env, i), self.supervisors[i]
+        now, supervisor = float(env.elapsed[i]), self.supervisors[i]
         supervisor.on_odometry(now, *(float(value) for value in env.odom_pose[i]))
         supervisor.on_scan(now)
-        report = inspect_scan(scan, *geometry, stop_half_width=self.config.stop_half_width,
-                              stop_distance=self.config.stop_distance)
-        decision = supervisor.decide(now, report, lambda pose, goal: policy.act(
-            scan, *geometry, pose=pose, goal=goal, stamp=now, held=supervisor.held))
+        decision = supervisor.drive(now, env.scan(i), scan_geometry(env, i), policy, stamp=now)
         self.decisions += 1
         self.held_decisions += decision.held is True
         return decision.v, decision.w

@@ -23,11 +23,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from iltd3_nav.perception import AboveMaxMeaning, ZeroMeaning, beam_directions, classify_ranges
 from iltd3_nav.sim.robot import ActionLimits
+
+if TYPE_CHECKING:
+    from iltd3_nav.runtime import NavigationPolicy
 
 REAR_HALF_ANGLE = math.radians(30.0)
 """Beams within this angle of straight back count as seeing behind the robot (needed to reverse)."""
@@ -349,6 +353,26 @@ class Supervisor:
         if not (math.isfinite(v) and math.isfinite(w)):
             return self._stop(now, State.ERROR, "policy returned a non-finite command")
         return self._filter(now, v, w, scan)
+
+    def drive(self, now: float, ranges: np.ndarray, geometry: tuple[float, float, float, float],
+              policy: NavigationPolicy, stamp: float, *, lidar_x_offset: float = 0.0,
+              yaw_offset: float = 0.0, zero_means: ZeroMeaning = "invalid",
+              above_max_means: AboveMaxMeaning = "no_return") -> Decision:
+        """One supervised control step on a raw scan, the navigator's and ``iltd3 evaluate --safety``'s alike:
+        the scan is inspected for the e-stop, ``policy`` proposes from it (history time ``stamp``, told whether
+        the e-stop held its last command), and the proposal is filtered. ``geometry`` is LaserScan's
+        (angle_min, angle_increment, range_min, range_max); the keywords are the lidar's mounting and encodings
+        (``perception.abstract_scan``)."""
+        scan_options = dict(yaw_offset=yaw_offset, zero_means=zero_means, above_max_means=above_max_means)
+        try:
+            report = inspect_scan(ranges, *geometry, stop_half_width=self.config.stop_half_width,
+                                  stop_distance=self.config.stop_distance, lidar_x_offset=lidar_x_offset,
+                                  **scan_options)
+        except Exception as error:  # last resort: nothing a driver sends may kill the node and leave v standing
+            report = ScanReport(0, 0.0, 0.0, False, f"unreadable scan: {type(error).__name__}: {error}")
+        return self.decide(now, report, lambda pose, goal: policy.act(
+            ranges, *geometry, pose=pose, goal=goal, stamp=stamp, lidar_x_offset=lidar_x_offset, held=self.held,
+            **scan_options))
 
     def watchdog(self, now: float) -> Decision | None:
         """For a timer: a stop decision when input went stale while a goal is active (scans drive

@@ -388,6 +388,41 @@ def test_obstacle_ahead_blocks_forward_but_allows_turning():
     assert sup.decide(0.0, bad, lambda *_: (0.4, 0.7)).held is None, "no command of the policy went through"
 
 
+class RecordingPolicy:
+    """``NavigationPolicy.act``'s signature: always drives ahead, and keeps what each call was given."""
+
+    def __init__(self) -> None:
+        self.calls: list[dict] = []
+
+    def act(self, ranges, angle_min, angle_increment, range_min, range_max, pose, goal, stamp, **options):
+        self.calls.append(dict(pose=pose, goal=goal, stamp=stamp, **options))
+        return 0.4, 0.0
+
+
+def test_drive_inspects_proposes_and_tells_the_policy_it_was_held():
+    sup, policy = navigating(SafetyConfig(stop_distance=0.3)), RecordingPolicy()
+    wall = ring(distance=0.5)
+    geometry = tuple(wall[k] for k in ("angle_min", "angle_increment", "range_min", "range_max"))
+    options = dict(lidar_x_offset=-0.25, yaw_offset=0.0, zero_means="no_return", above_max_means="invalid")
+    first = sup.drive(0.0, wall["ranges"], geometry, policy, stamp=7.0, **options)
+    # the lidar 0.25 m behind the base centre puts the wall 0.25 m in front of it: within the stop distance
+    assert (first.state, first.v) == (State.BLOCKED, 0.0)
+    second = sup.drive(0.1, wall["ranges"], geometry, policy, stamp=7.1, **options)
+    assert second.state == State.BLOCKED
+    assert [call["held"] for call in policy.calls] == [False, True]  # the second proposal knows of the first hold
+    assert policy.calls[0] == dict(pose=(0.0, 0.0, 0.0), goal=(5.0, 0.0), stamp=7.0, held=False, **options)
+    clear = sup.drive(0.2, wall["ranges"], geometry, policy, stamp=7.2)  # the lidar at the base centre: 0.5 m
+    assert (clear.state, clear.v, policy.calls[-1]["held"]) == (State.NAVIGATING, 0.4, True)
+    assert sup.held is False
+
+
+def test_drive_turns_an_unreadable_scan_into_a_stop():
+    sup, policy = navigating(), RecordingPolicy()
+    decision = sup.drive(0.0, np.array(["not", "ranges"]), (0.0, 0.1, 0.1, 10.0), policy, stamp=0.0)
+    assert (decision.state, decision.v, decision.w) == (State.ERROR, 0.0, 0.0)
+    assert decision.detail.startswith("unreadable scan:") and not policy.calls
+
+
 def test_reversing_needs_a_clear_and_visible_rear():
     config = SafetyConfig(limits=ActionLimits(-0.2, 0.5, 1.0), stop_distance=0.3)
     back = lambda *_: (-0.2, 0.0)  # noqa: E731

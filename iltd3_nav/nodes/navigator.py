@@ -35,11 +35,9 @@ from iltd3_nav.runtime import ModelError, NavigationPolicy
 from iltd3_nav.safety import (
     Decision,
     SafetyConfig,
-    ScanReport,
     State,
     Supervisor,
     clamp_limits,
-    inspect_scan,
 )
 from iltd3_nav.sim.robot import ActionLimits
 
@@ -275,16 +273,8 @@ class NavigatorNode(ConfiguredNode):
         """Decide at ``now`` on a scan that arrived at ``received`` (the same in scan mode)."""
         ranges = np.frombuffer(msg.ranges, dtype=np.float32) if len(msg.ranges) else np.zeros(0, np.float32)
         geometry = (msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max)
-        try:
-            config = self.supervisor.config
-            report = inspect_scan(ranges, *geometry, stop_half_width=config.stop_half_width,
-                                  stop_distance=config.stop_distance, lidar_x_offset=self.lidar_x_offset,
-                                  **self.scan_options)
-        except Exception as error:  # last resort: nothing a driver sends may kill the node and leave v standing
-            report = ScanReport(0, 0.0, 0.0, False, f"unreadable scan: {type(error).__name__}: {error}")
-        decision = self.supervisor.decide(now, report, lambda pose, goal: self.policy.act(
-            ranges, *geometry, pose=pose, goal=goal, stamp=self.policy_stamp(msg, received),
-            lidar_x_offset=self.lidar_x_offset, held=self.supervisor.held, **self.scan_options))
+        decision = self.supervisor.drive(now, ranges, geometry, self.policy, self.policy_stamp(msg, received),
+                                         lidar_x_offset=self.lidar_x_offset, **self.scan_options)
         self.send(decision)
 
     def policy_stamp(self, msg: LaserScan, received: float) -> float:
