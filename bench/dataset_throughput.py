@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from iltd3_nav.bagio import make_odom, make_scan, make_twist, write_bag
+from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.dataset import ExtractOptions, Report, extract_bag, read_bag
 
 
@@ -72,7 +73,7 @@ def best_rate(function, bag: Path, repeat: int) -> tuple[float, int]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.split("\n\n")[0])
     parser.add_argument("--scans", type=int, default=10_000, help="scans in the synthetic bag")
     parser.add_argument("--beams", type=int, default=1800, help="beams per scan")
     parser.add_argument("--odom-hz", type=int, default=10, help="odometry rate (a multiple of 10 Hz)")

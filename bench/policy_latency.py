@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.export import ALGORITHMS, export_random_policy
 from iltd3_nav.runtime import NavigationPolicy
 
@@ -159,10 +160,10 @@ def compare_trees(model: Path, against: Path, args: argparse.Namespace) -> None:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--model", type=Path, help="also time this exported model")
-    parser.add_argument("--calls", type=int, default=3000)
-    parser.add_argument("--beams", type=int, default=1800)
+    parser.add_argument("--calls", type=int, default=3000, help="timed act() calls per row")
+    parser.add_argument("--beams", type=int, default=1800, help="beams per test scan (over 360 deg)")
     parser.add_argument("--lidar-x-offset", type=float, default=0.0,
                         help="m the lidar sits ahead of the base centre (non-zero: the per-scan binning path)")
     parser.add_argument("--against", type=Path,

@@ -83,9 +83,12 @@ def measure(node, executable: str, env: dict, beams: int, speed_up: float,
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--beams", type=int, nargs="+", default=[360, 1800])
-    parser.add_argument("--speed-ups", type=float, nargs="+", default=[1.0, 4.0, 10.0, 20.0])
-    parser.add_argument("--seconds", type=float, default=5.0, help="wall seconds measured per configuration")
+    parser.add_argument("--beams", type=int, nargs="+", default=[360, 1800],
+                        help="lidar beam counts to run (default: 360 1800)")
+    parser.add_argument("--speed-ups", type=float, nargs="+", default=[1.0, 4.0, 10.0, 20.0],
+                        help="simulated seconds per wall-clock second to ask the node for (default: 1 4 10 20)")
+    parser.add_argument("--seconds", type=float, default=5.0,
+                        help="wall seconds measured per configuration (default: 5)")
     args = parser.parse_args(argv)
 
     import rclpy

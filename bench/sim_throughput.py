@@ -26,6 +26,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from iltd3_nav.cli import HelpFormatter  # noqa: E402
 from iltd3_nav.sim import VecNavEnv, load_world  # noqa: E402
 
 
@@ -95,7 +96,7 @@ def irsim(beams: int, seconds: float) -> float | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 16, 256], help="batch sizes (default: 1 16 256)")
     parser.add_argument("--beams", type=int, nargs="+", default=[360, 1800], help="beam counts (default: 360 1800)")
     parser.add_argument("--seconds", type=float, default=3.0, help="time per measurement (default: 3)")

@@ -18,6 +18,7 @@ import torch
 from iltd3_nav.agents.config import AgentConfig, network_configs
 from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer
 from iltd3_nav.agents.td3 import ActorCritic
+from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.models import Actor
 from iltd3_nav.sim.env import VecNavEnv, training_randomization
 
@@ -72,11 +73,12 @@ def measure(algorithm: str, env: VecNavEnv, seconds: float, rng: np.random.Gener
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--num-envs", type=int, default=8)
-    parser.add_argument("--seconds", type=float, default=5.0, help="per measurement")
-    parser.add_argument("--updates-per-step", type=float, default=AgentConfig.updates_per_step)
-    parser.add_argument("--world", default="train-3")
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--num-envs", type=int, default=8, help="vectorised envs, as iltd3 train --num-envs")
+    parser.add_argument("--seconds", type=float, default=5.0, help="s per measurement")
+    parser.add_argument("--updates-per-step", type=float, default=AgentConfig.updates_per_step,
+                        help="gradient updates per collected transition, as iltd3 train")
+    parser.add_argument("--world", default="train-3", help="world name or YAML path")
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)

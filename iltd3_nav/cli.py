@@ -5,8 +5,12 @@ Subcommands are imported lazily so ``iltd3 --help`` and light commands do not pa
 
 from __future__ import annotations
 
+import argparse
 import importlib
+import re
 import sys
+import textwrap
+from importlib import metadata
 
 # name -> (module, function taking argv, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
@@ -22,9 +26,45 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
 }
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Every ``iltd3 CMD --help``: descriptions keep their paragraphs and examples (docstring markup ``x`` reads
+    as `x`), and a flag's default is appended where it says something: not for on/off switches, required
+    flags, defaults of None, or help texts that already name their default."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (action.required or action.nargs == 0 or default in (None, argparse.SUPPRESS) or "default" in text
+                or not action.option_strings):
+            return text
+        shown = " ".join(map(str, default)) if isinstance(default, list | tuple) else default
+        return f"{text} (default: {str(shown).replace('%', '%%')})".lstrip()
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        """Prose paragraphs (and each "- " item) re-wrapped to the terminal; indented blocks kept as written."""
+        blocks = []
+        for block in re.split(r"\n\s*\n", text.replace("``", "`").strip("\n")):
+            if block[:1].isspace():  # an example command line
+                blocks.append("\n".join(indent + line for line in block.splitlines()))
+                continue
+            items = re.split(r"\n(?=- )", block)
+            blocks.append("\n".join(textwrap.fill(" ".join(item.split()), width, initial_indent=indent,
+                                                   subsequent_indent=indent + "  " * item.startswith("- "))
+                                     for item in items))
+        return "\n\n".join(blocks)
+
+
+def version() -> str:
+    try:
+        return metadata.version("iltd3_nav")
+    except metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
 def usage() -> str:
     width = max(map(len, SUBCOMMANDS))
-    lines = ["usage: iltd3 COMMAND [ARGS...]   (iltd3 COMMAND --help for its flags)", "", "commands:"]
+    lines = ["usage: iltd3 COMMAND [ARGS...]   (iltd3 COMMAND --help for its flags; iltd3 --version)", "",
+             "commands:"]
     lines += [f"  {name:<{width}}  {help_}" for name, (_, _, help_) in SUBCOMMANDS.items()]
     return "\n".join(lines)
 
@@ -33,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help"):
         print(usage())
+        return 0
+    if argv[0] == "--version":
+        print(f"iltd3_nav {version()}")
         return 0
     name, rest = argv[0], argv[1:]
     if name not in SUBCOMMANDS:

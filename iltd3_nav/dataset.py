@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from iltd3_nav.bagio import BagError, jazzy_store, read_mcap
+from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.perception import (
     ObservationSpec,
     ScanError,
@@ -747,7 +748,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="iltd3 dataset", description=__doc__.split("\n\n")[0],
         epilog="Episodes: /goal_pose starts one; the next goal, reaching it or an /episode 'end' message ends it; "
                "bags without goals get hindsight goals (where the drive ended).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=HelpFormatter)
     p.add_argument("bags", nargs="+", metavar="BAG", help="rosbag2 directory (MCAP/sqlite3), .mcap or ROS 1 .bag")
     p.add_argument("-o", "--output", required=True, help="output .npz")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.evaluation import Trajectory
 from iltd3_nav.sim.world import World, WorldError, load_world
 
@@ -65,7 +66,7 @@ class Options:
 
 def parse_args(argv: list[str]) -> Options:
     parser = argparse.ArgumentParser(prog="iltd3 demo", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=HelpFormatter)
     parser.add_argument("--route", choices=("tour", "runs"), default="tour", help="tour: the waypoint tour "
                         f"({len(TOUR) - 1} legs); runs: the benchmark's fixed test runs (default tour)")
     parser.add_argument("--goals", type=int, default=None, help="how many goals to drive (default: the whole "

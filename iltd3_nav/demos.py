@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.sim.robot import ActionLimits, RobotConfig
 
 RECORDED_TOPICS = ["/scan", "/odom", "/cmd_vel", "/goal_pose", "/episode", "/sim/outcome"]
@@ -231,7 +232,7 @@ def record_demos(world_name: str, episodes: int, output: Path, *, beams: int = 1
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="iltd3 demos", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                     formatter_class=HelpFormatter)
     parser.add_argument("--world", default="train-1", help="world name or YAML path")
     parser.add_argument("--episodes", type=int, default=5, help="expert episodes to record")
     parser.add_argument("-o", "--output", required=True, help="bag directory to create (never overwritten)")

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
+from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.recovery import RotateRecovery
 from iltd3_nav.safety import SafetyConfig, Supervisor
 from iltd3_nav.sim.dwa import DWAController, teaching_dwa
@@ -263,8 +264,14 @@ def evaluate(controller: Controller, world: World | str = "test", episodes: int 
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="iltd3 evaluate", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="iltd3 evaluate", description="Drive an exported model (--model) or a built-in controller "
+        "(--baseline) through a world's fixed runs (the test world's 50 by default) and print success rate, "
+        "average time of the successful runs, average reward, collisions (with the static map or a moving disc, "
+        "and how many of those hit a standing robot) and timeouts; --json prints one JSON object instead.\n\n"
+        "--safety puts the model behind the navigator's safety layer, as `ros2 run iltd3_nav navigator` runs it. "
+        "--beams, --noise, --dropout and --no-moving change the lidar or the world for the same runs.",
+        formatter_class=HelpFormatter)
     who = parser.add_mutually_exclusive_group(required=True)
     who.add_argument("--model", type=Path, help="exported policy file (iltd3 export), e.g. models/iltd3.pt")
     who.add_argument("--baseline", choices=BASELINES,

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from iltd3_nav.bagio import BagError, BagWriter, TopicInfo, jazzy_store, qos_profile
+from iltd3_nav.cli import HelpFormatter
 
 ACTIVE_STATES = {"navigating", "blocked", "stale-input"}
 """Navigator states in which every scan gets an answer on /cmd_vel (see iltd3_nav.safety.State)."""
@@ -290,7 +291,7 @@ def _wait_for_answer(node, answered: int, timeout: float) -> None:
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="iltd3 replay", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                     formatter_class=HelpFormatter)
     parser.add_argument("bag", help="input bag (rosbag2 MCAP/sqlite3 directory or ROS 1 .bag)")
     parser.add_argument("--out", required=True, help="output bag directory (never overwritten)")
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed (1: recorded, 0: unpaced)")

@@ -28,6 +28,7 @@ import torch
 
 from iltd3_nav.agents.checkpoint import CHECKPOINT_NAME, load_checkpoint
 from iltd3_nav.agents.config import ALGORITHMS, AgentConfig
+from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.export import export_checkpoint, git_revision
 from iltd3_nav.training import TEACHERS, RunConfig, Trainer
 
@@ -174,16 +175,18 @@ def build_parser() -> argparse.ArgumentParser:
     from iltd3_nav.evaluation import BASELINES
 
     parser = argparse.ArgumentParser(
-        prog="iltd3 reproduce", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        prog="iltd3 reproduce", formatter_class=HelpFormatter,
         description="Train and evaluate every method (Table 2 of the paper) with several seeds; writes "
                     "table2.md, table2.json, reward_curves.png and trajectory plots. Scale it down with "
                     "--episodes / --seeds / --eval-episodes to fit a budget.")
-    parser.add_argument("--algos", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS))
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--algos", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS),
+                        help="methods to train and evaluate")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
+                        help="one training run per method and seed; the table gives mean and spread")
     parser.add_argument("--episodes", type=int, default=1000, help="actor-critic training episodes per run")
     parser.add_argument("--demo-steps", type=int, default=RunConfig.demo_steps, help="IL demonstration steps")
     parser.add_argument("--dagger-rounds", type=int, default=RunConfig.dagger_rounds, help="IL DAgger rounds")
-    parser.add_argument("--num-envs", type=int, default=RunConfig.num_envs)
+    parser.add_argument("--num-envs", type=int, default=RunConfig.num_envs, help="vectorised envs per training run")
     parser.add_argument("--teacher", choices=TEACHERS, default=RunConfig.teacher,
                         help="who labels IL's demonstrations (see `iltd3 train --help`)")
     parser.add_argument("--recovery", action="store_true",
@@ -195,13 +198,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help="wall-clock cap per training run (0: none); a capped run is resumed next time")
     parser.add_argument("--eval-episodes", type=int, default=50, help="test runs per evaluation")
     parser.add_argument("--beams", type=int, default=1800, help="evaluation lidar beams")
-    parser.add_argument("--baselines", nargs="*", choices=BASELINES, default=list(TABLE_BASELINES))
+    parser.add_argument("--baselines", nargs="*", choices=BASELINES, default=list(TABLE_BASELINES),
+                        help="built-in controllers evaluated as extra rows (none: no baseline rows)")
     parser.add_argument("--safety", action="store_true",
                         help="also evaluate each learned model behind the navigator's safety layer (as `iltd3 "
                              "evaluate --safety`): a last column, the paper's columns unchanged")
     parser.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="run folders")
     parser.add_argument("--out", type=Path, default=Path("results"), help="where the tables and figures go")
-    parser.add_argument("--no-progress", dest="progress", action="store_false")
+    parser.add_argument("--no-progress", dest="progress", action="store_false", help="no tqdm progress bars")
     return parser
 
 

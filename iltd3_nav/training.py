@@ -27,6 +27,7 @@ from iltd3_nav.agents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_c
 from iltd3_nav.agents.config import ALGORITHMS, AgentConfig, agent_network_configs, il_network
 from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer, episode_windows
 from iltd3_nav.agents.td3 import ActorCritic
+from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.export import CONTROL_PERIOD
 from iltd3_nav.models import Actor
 
@@ -417,7 +418,7 @@ class Trainer:
 def build_parser() -> argparse.ArgumentParser:
     defaults, run = AgentConfig(), RunConfig()
     parser = argparse.ArgumentParser(
-        prog="iltd3 train", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        prog="iltd3 train", formatter_class=HelpFormatter,
         description="Train one algorithm on the paper's schedule (worlds train-1/2/3 switched every 100 "
                     "episodes; see --worlds) and write a run folder: episodes.csv, TensorBoard tb/, checkpoint.pt "
                     "(export it with `iltd3 export RUN -o model.pt`).")

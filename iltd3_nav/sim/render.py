@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.sim.world import World, WorldError, load_world
 
 OUTCOME_COLOURS = {"reached": "tab:green", "collision": "tab:red", "timeout": "tab:orange", "": "tab:gray"}
@@ -109,7 +110,7 @@ def main(argv: list[str]) -> int:
     from iltd3_nav.evaluation import BASELINES, EvaluationError, make_controller, run_episodes
 
     parser = argparse.ArgumentParser(prog="iltd3 render", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=HelpFormatter)
     parser.add_argument("--world", default="test", help="world name or YAML path (default: test)")
     who = parser.add_mutually_exclusive_group()
     who.add_argument("--controller", choices=BASELINES, help="drive runs with a built-in controller")
