@@ -567,6 +567,15 @@ def test_non_finite_lidar_offsets_refuse_to_start(ros_env, model, name):
         rclpy.shutdown()
 
 
+def test_a_goal_parameter_without_its_other_half_refuses_to_start(ros_env, model):
+    rclpy.init()
+    try:
+        with pytest.raises(StartupError, match=r"goal_x=1\.0, goal_y=nan: set both or neither"):
+            in_process_navigator(model, goal_x=1.0)
+    finally:
+        rclpy.shutdown()
+
+
 # --- fuzz: the scan handler in-process ------------------------------------------------------------------
 
 EXAMPLES, SCANS_PER_EXAMPLE = 1_000, 10  # 10,000 scans; each example is one lidar with its own geometry

@@ -142,3 +142,41 @@ def test_an_unknown_executor_refuses_to_start_with_one_line(ros_env):
     assert proc.returncode == 1
     assert "--executor 'multi', expected one of ('events', 'single')" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_parameters_a_node_does_not_have_are_named_in_one_warning(ros_node):
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from iltd3_nav.nodes.common import Param, read_parameters
+
+    ros_node("init_only")  # the fixture owns rclpy.init / shutdown
+    given = {"stop_distanse": 0.6, "stop_distance": 0.4, "qos_overrides./scan.subscription.reliability": "reliable",
+             "use_sim_time": False, "colour": "red"}
+    node = Node("typo_probe", parameter_overrides=[Parameter(k, value=v) for k, v in given.items()])
+    lines: list[str] = []
+    logger = node.get_logger()
+    node.get_logger = lambda: type("Logger", (), {"warning": lambda self, text: lines.append(text),
+                                                  "__getattr__": lambda self, name: getattr(logger, name)})()
+    try:
+        values = read_parameters(node, [Param("stop_distance", 0.3, "m"), Param("goal_tolerance", 0.3, "m")])
+    finally:
+        node.destroy_node()
+    assert values == {"stop_distance": 0.4, "goal_tolerance": 0.3}
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("ignored, not parameters of this node: colour, stop_distanse (did you mean "
+                               "stop_distance?)")
+    assert "qos_overrides" not in lines[0] and "use_sim_time" not in lines[0]
+
+
+@pytest.mark.parametrize(("ros_args", "problem"), [
+    (["--ros-args", "--help"], "unknown arguments after --ros-args: ['--help'] (this node's own flags"),
+    (["--ros-args", "--params-file", "/nonexistent/params.yaml"], "Couldn't parse params file"),
+    (["--ros-args", "-p", "stop_distance"], "Couldn't parse parameter override rule"),
+])
+def test_ros_arguments_rclpy_cannot_parse_refuse_with_one_line(ros_args, problem, capsys):
+    from iltd3_nav.nodes.common import check_cli
+
+    assert check_cli(["navigator", *ros_args], "navigator", "summary") == 2
+    err = capsys.readouterr().err
+    assert err.startswith("navigator: cannot start: ") and problem in err and err.count("\n") == 1, err

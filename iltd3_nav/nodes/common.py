@@ -16,6 +16,7 @@ file. Any other value refuses to start with one line, like a bad parameter.
 
 from __future__ import annotations
 
+import difflib
 import signal
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -77,6 +78,7 @@ def read_parameters(
     """
     for p in params:
         node.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.help, dynamic_typing=True))
+    warn_unknown_parameters(node, [p.name for p in params])
     values = {}
     for p in params:
         value = prepare(p, node.get_parameter(p.name).value)
@@ -89,6 +91,30 @@ def read_parameters(
         if values[name] not in allowed:
             raise StartupError(f"cannot start: parameter {name}={values[name]!r}, expected one of {allowed}")
     return values
+
+
+def warn_unknown_parameters(node: Node, known: Sequence[str]) -> None:
+    """One warning naming every parameter given to this node that it does not have, with the closest name it
+    does: rclpy drops them silently, and ``stop_distanse: 0.6`` in a params file must not pass unnoticed."""
+    # rclpy keeps the overrides addressed to this node (command line, params files) in this attribute since Foxy
+    given = getattr(node, "_parameter_overrides", {})
+    unknown = sorted(name for name in given if not node.has_parameter(name) and not name.startswith("qos_overrides."))
+    if not unknown:
+        return
+    hints = []
+    for name in unknown:
+        close = difflib.get_close_matches(name, known, n=1)
+        hints.append(f"{name} (did you mean {close[0]}?)" if close else name)
+    node.get_logger().warning(f"ignored, not parameters of this node: {', '.join(hints)} "
+                              f"(`ros2 run iltd3_nav {node.get_name()} --help` lists them)")
+
+
+def ros_args_problem(error: Exception) -> str:
+    """rclpy's complaint about the command line's ROS arguments, as one line."""
+    if type(error).__name__ == "UnknownROSArgsError":
+        return (f"unknown arguments after --ros-args: {error} (this node's own flags, --help and {EXECUTOR_FLAG}, "
+                "go before --ros-args)")
+    return str(error).split(", at ")[0].removeprefix("failed to initialize rcl: ")
 
 
 def usage(executable: str, summary: str, params: Sequence[Param] = ()) -> str:
@@ -124,8 +150,13 @@ def executor_choice(argv: list[str]) -> str:
 
 
 def check_cli(argv: list[str], executable: str, summary: str, params: Sequence[Param] = ()) -> int | None:
-    """Handle ``--help`` and stray arguments before ROS starts: an exit status, or None to go on."""
-    _, extra = split_cli(argv)
+    """Handle ``--help``, stray arguments and ROS arguments rclpy cannot parse (an unknown one, a params file
+    that does not open or parse) before ROS starts: an exit status, or None to go on."""
+    try:
+        _, extra = split_cli(argv)
+    except RuntimeError as error:  # rclpy's UnknownROSArgsError, RCLInvalidROSArgsError
+        print(f"{executable}: cannot start: {ros_args_problem(error)}", file=sys.stderr)
+        return 2
     if any(a in ("-h", "--help") for a in extra):
         print(usage(executable, summary, params))
         return 0

@@ -197,11 +197,17 @@ class NavigatorNode(ConfiguredNode):
         if self.period_mode:
             self.create_timer(float(self.policy.metadata["control_period"]), self.on_control_timer)
 
-        if math.isfinite(get("goal_x")) and math.isfinite(get("goal_y")):
-            self.start_goal(get("goal_x"), get("goal_y"), self.odom_frame)
+        goal = get("goal_x"), get("goal_y")
+        if math.isfinite(goal[0]) != math.isfinite(goal[1]):
+            raise StartupError(f"cannot start: goal_x={goal[0]!r}, goal_y={goal[1]!r}: set both or neither")
+        if math.isfinite(goal[0]):
+            self.start_goal(*goal, self.odom_frame)
         self.get_logger().info(
             f"model {path} ({self.policy.metadata.get('algorithm', '?')}); limits v in [{limits.v_min:g}, "
-            f"{limits.v_max:g}] m/s, |w| <= {limits.w_max:g} rad/s; deciding per {get('control_mode')}")
+            f"{limits.v_max:g}] m/s, |w| <= {limits.w_max:g} rad/s; e-stop {config.stop_distance:g} m ahead, "
+            f"half width {config.stop_half_width:g} m; {get('scan_topic')} + {get('odom_topic')} -> "
+            f"{get('cmd_vel_topic')} ({'TwistStamped' if self.stamped else 'Twist'}); deciding per "
+            f"{get('control_mode')}")
         self.publish_status()
 
     # --- inputs -------------------------------------------------------------------------------------
