@@ -9,14 +9,7 @@ Episodes: the bag keeps ``/goal_pose`` (a goal starts a demonstration, the next 
 ``end <outcome>`` such as ``end reached``); ``iltd3 dataset`` cuts episodes from them, and falls back to
 hindsight goals when a bag has neither.
 
-Parameters (``--ros-args -p name:=value``):
-  output            bag directory; default ``rosbag2_YYYY_MM_DD-HH_MM_SS``; an existing one is never overwritten
-  topics            topics to record (default /scan /odom /cmd_vel /goal_pose /episode)
-  compression       ``zstd`` (default) or ``none`` (per MCAP chunk)
-  chunk_size        bytes per MCAP chunk before it is closed (default 1 MiB)
-  flush_period      seconds between forced chunk flushes: the most a SIGKILL can lose (default 0.5)
-  max_bag_size      split to a new file after this many bytes (0 = never)
-  max_bag_duration  split to a new file after this many seconds (0 = never)
+Parameters: ``PARAMETERS`` (``--help`` lists them).
 SIGINT/SIGTERM close a complete, indexed bag. A write error (disk full, directory gone) logs a clear error,
 stops recording and exits with status 1; what was flushed stays readable.
 """
@@ -29,14 +22,26 @@ import time
 from functools import partial
 
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from iltd3_nav.bagio import BagError, BagWriter, TopicInfo, qos_profile
-from iltd3_nav.nodes.common import StartupError, check_cli, run_node
+from iltd3_nav.nodes.common import ConfiguredNode, Param, StartupError, check_cli, read_parameters, run_node
 
 DEFAULT_TOPICS = ["/scan", "/odom", "/cmd_vel", "/goal_pose", "/episode"]
 SUBSCRIPTION_DEPTH = 1000
+PARAMETERS = [
+    Param("output", "", "bag directory; empty: rosbag2_YYYY_MM_DD-HH_MM_SS; an existing one is never overwritten"),
+    Param("topics", DEFAULT_TOPICS, "topics to record"),
+    Param("compression", "zstd", "per MCAP chunk: zstd | none"),
+    Param("chunk_size", 1024 * 1024, "bytes per MCAP chunk before it is closed"),
+    Param("flush_period", 0.5, "s between forced chunk flushes: the most a SIGKILL can lose"),
+    Param("max_bag_size", 0, "split to a new file after this many bytes (0: never)"),
+    Param("max_bag_duration", 0.0, "split to a new file after this many seconds (0: never)"),
+]
+CHOICES = {"compression": ("zstd", "none")}
+SUMMARY = """Records teleop demonstrations (/scan, /odom, /cmd_vel, goals, /episode) to a rosbag2 MCAP bag, stamped
+with the node clock (use_sim_time:=true: simulation time from /clock). SIGINT/SIGTERM close a complete, indexed
+bag; a write error stops recording with status 1."""
 
 
 def offered_qos(profile: QoSProfile) -> dict:
@@ -75,19 +80,20 @@ def message_class(type_name: str):
         return None
 
 
-class Recorder(Node):
+class Recorder(ConfiguredNode):
     def __init__(self) -> None:
         super().__init__("recorder")
-        output = self.declare_parameter("output", "").value or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
-        self.wanted = set(self.declare_parameter("topics", DEFAULT_TOPICS).value)
-        self.writer = BagWriter(
-            output,
-            compression=self.declare_parameter("compression", "zstd").value,
-            chunk_size=self.declare_parameter("chunk_size", 1024 * 1024).value,
-            flush_period=self.declare_parameter("flush_period", 0.5).value,
-            max_bag_size=self.declare_parameter("max_bag_size", 0).value,
-            max_bag_duration=float(self.declare_parameter("max_bag_duration", 0.0).value),
-        )
+
+    def _setup(self) -> None:
+        get = read_parameters(self, PARAMETERS, CHOICES).__getitem__
+        self.wanted = set(get("topics"))
+        try:
+            self.writer = BagWriter(
+                get("output") or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S"), compression=get("compression"),
+                chunk_size=get("chunk_size"), flush_period=get("flush_period"), max_bag_size=get("max_bag_size"),
+                max_bag_duration=get("max_bag_duration"))
+        except BagError as err:
+            raise StartupError(str(err)) from err
         self.error: str | None = None
         self.subscriptions_by_topic: dict[str, object] = {}
         # Wall-clock timers: with use_sim_time a paused or absent /clock must not stop discovery or flushing.
@@ -142,18 +148,11 @@ class Recorder(Node):
                                f"in {len(self.writer.files)} file(s)")
 
 
-def make_recorder() -> Recorder:
-    try:
-        return Recorder()
-    except BagError as err:
-        raise StartupError(str(err)) from err
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
-    if (status := check_cli(argv, "recorder", __doc__)) is not None:
+    if (status := check_cli(argv, "recorder", SUMMARY, PARAMETERS)) is not None:
         return status
-    return run_node(argv, "recorder", make_recorder, keep_going=lambda node: node.error is None,
+    return run_node(argv, "recorder", Recorder, keep_going=lambda node: node.error is None,
                     stop=Recorder.close, status=lambda node: 1 if node.error else 0)
 
 
