@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib.util
 import json
 import sys
 import time
@@ -521,6 +522,9 @@ def main(argv: list[str]) -> int:
     if args.resume and (ignored := sorted(given - RESUME_FLAGS)):
         parser.error(f"--resume continues the run with the settings it was started with; "
                      f"drop {', '.join('--' + name.replace('_', '-') for name in ignored)}")
+    if args.tensorboard and importlib.util.find_spec("tensorboard") is None:
+        parser.error("TensorBoard logs need the tensorboard package (pip install tensorboard); or pass "
+                     "--no-tensorboard for the CSV logs only")
     if args.recovery and args.bags:
         parser.error("--recovery cannot be used with --bags: the rule must ride along while the demonstrations are "
                      "recorded, and a bag's pairs include its driver's own recoveries")

@@ -289,3 +289,16 @@ def test_reproduce_writes_the_table_figure_and_trajectories_at_a_toy_budget(tmp_
     fewer[fewer.index("--episodes") + 1] = "1"
     assert reproduce_main(fewer) == 1
     assert "episodes trained (asked: 1)" in capsys.readouterr().err
+
+
+def test_missing_tensorboard_is_one_clear_line_before_any_work(tmp_path, monkeypatch, capsys):
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "tensorboard" else
+                        find_spec(name, *a))
+    with pytest.raises(SystemExit) as stop:
+        train_main(["--algo", "il", "--out", str(tmp_path / "run")])
+    assert stop.value.code == 2
+    assert "pip install tensorboard); or pass --no-tensorboard" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
