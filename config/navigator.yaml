@@ -3,7 +3,8 @@
 # Copy this file for your robot and edit the copy; see the README section "Deploying on a real robot".
 navigator:
   ros__parameters:
-    # Exported policy (`iltd3 export`). Empty: the shipped model, share/iltd3_nav/models/iltd3.pt.
+    # Exported policy (`iltd3 export`). Empty: the shipped model, share/iltd3_nav/models/iltd3.pt (else the
+    # source tree's models/iltd3.pt).
     # A missing, corrupt or incompatible file stops the node at start with one error line.
     model_path: ""
 

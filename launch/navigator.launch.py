@@ -1,4 +1,4 @@
-"""``ros2 launch iltd3_nav navigator.launch.py [params_file:=my_robot.yaml] [use_sim_time:=true]``.
+"""``ros2 launch iltd3_nav navigator.launch.py [params_file:=my_robot.yaml] [use_sim_time:=true] [executor:=single]``.
 
 Starts the navigator with a parameters file (default: the package's config/navigator.yaml). Topic names,
 stamped commands, limits and the model path are parameters in that file; copy it for your robot.
@@ -19,12 +19,15 @@ def generate_launch_description() -> LaunchDescription:
                               description="navigator parameters (YAML); see config/navigator.yaml"),
         DeclareLaunchArgument("use_sim_time", default_value="false",
                               description="follow /clock (simulators, bag replay)"),
+        DeclareLaunchArgument("executor", default_value="events",
+                              description="executor spinning the node: events | single (the --executor flag)"),
         Node(
             package="iltd3_nav",
             executable="navigator",
             name="navigator",
             output="screen",
             emulate_tty=True,
+            arguments=["--executor", LaunchConfiguration("executor")],
             parameters=[
                 LaunchConfiguration("params_file"),
                 {"use_sim_time": ParameterValue(LaunchConfiguration("use_sim_time"), value_type=bool)},

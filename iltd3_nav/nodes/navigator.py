@@ -49,7 +49,8 @@ PROBE_STEPS = 3  # start-up calls: prove the model runs, and let TorchScript opt
 
 
 PARAMETERS = (
-    Param("model_path", "", "exported policy file; empty: the shipped share/iltd3_nav/models/iltd3.pt"),
+    Param("model_path", "", "exported policy file; empty: the shipped share/iltd3_nav/models/iltd3.pt (else the "
+                            "source tree's models/iltd3.pt)"),
     Param("scan_topic", "/scan", "sensor_msgs/LaserScan input (sensor-data QoS)"),
     Param("odom_topic", "/odom", "nav_msgs/Odometry input"),
     Param("goal_topic", "/goal_pose", "geometry_msgs/PoseStamped goals (RViz 2D Goal Pose); empty frame_id cancels"),
@@ -73,8 +74,8 @@ PARAMETERS = (
     Param("stale_timeout", 0.5, "s; scan or odometry older than this stops the robot"),
     Param("stop_distance", 0.3, "m of travel along the commanded arc; a valid return the robot would sweep "
                                 "within it stops v (turning in place stays allowed)"),
-    Param("stop_half_width", 0.2, "m; half width of the band swept along that arc (the robot's half width; "
-                                  "sim robot: 0.2)"),
+    Param("stop_half_width", 0.2, "m; half width of the band swept along that arc (the robot's half width, "
+                                  "plus any margin you want kept; sim robot: 0.2)"),
     Param("control_mode", "scan", "scan: decide on every scan | period: on a timer at the model's control period"),
 )
 CHOICES = {
