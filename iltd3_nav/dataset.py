@@ -761,13 +761,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--v-min", type=float, default=d.limits.v_min, help="action limit: min linear speed (m/s)")
     p.add_argument("--v-max", type=float, default=d.limits.v_max, help="action limit: max linear speed (m/s)")
     p.add_argument("--w-max", type=float, default=d.limits.w_max, help="action limit: max turn rate (rad/s)")
-    p.add_argument("--yaw-offset", type=float, default=d.yaw_offset, help="lidar yaw in the robot frame (rad)")
+    p.add_argument("--yaw-offset", "--lidar-yaw-offset", type=float, default=d.yaw_offset,
+                   help="lidar yaw in the robot frame (rad; the navigator's lidar_yaw_offset)")
     p.add_argument("--lidar-x-offset", type=float, default=d.lidar_x_offset,
                    help="m the lidar sits ahead of the base centre (the navigator's lidar_x_offset)")
-    p.add_argument("--zero-means", choices=["invalid", "no_return", "too_close"], default=d.zero_means,
-                   help="what a 0.0 range means")
-    p.add_argument("--above-max-means", choices=["no_return", "invalid"], default=d.above_max_means,
-                   help="what a range above range_max means")
+    p.add_argument("--zero-means", "--zero-range-means", choices=["invalid", "no_return", "too_close"],
+                   default=d.zero_means, help="what a 0.0 range means (the navigator's zero_range_means)")
+    p.add_argument("--above-max-means", "--above-max-range-means", choices=["no_return", "invalid"],
+                   default=d.above_max_means,
+                   help="what a range above range_max means (the navigator's above_max_range_means)")
     p.add_argument("--clock", choices=["auto", "header", "log"], default=d.clock,
                    help="align on header stamps (receive times for unstamped messages) or receive times; auto: "
                         "header unless they are more than --max-clock-offset off the receive times")

@@ -276,3 +276,14 @@ def test_neato_samples_train_behaviour_cloning(shared_data: Path) -> None:
     data = load_dataset(shared_data / "real-bags" / "neato-lds-teleop" / "test-bag")
     _, losses = train_bc(data.obs, data.actions, progress=False)
     assert losses[-1] < 0.5 * losses[0]
+
+
+def test_lidar_flags_also_take_the_navigators_parameter_names():
+    from iltd3_nav.dataset import _parser
+
+    ours = _parser().parse_args(["bag", "-o", "x.npz", "--yaw-offset", "3.14", "--zero-means", "no_return",
+                                 "--above-max-means", "invalid"])
+    navigators = _parser().parse_args(["bag", "-o", "x.npz", "--lidar-yaw-offset", "3.14", "--zero-range-means",
+                                       "no_return", "--above-max-range-means", "invalid"])
+    assert vars(ours) == vars(navigators)
+    assert (ours.yaw_offset, ours.zero_means, ours.above_max_means) == (3.14, "no_return", "invalid")
