@@ -8,6 +8,10 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -19,8 +23,9 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- From PyPI, not rosdep (no rosdep key resolves them on Ubuntu 24.04; README "On a ROS 2 Jazzy machine"):
-       torch (its CPU build), mcap, zstandard, rosbags, gymnasium, tensorboard; requirements.txt pins them. -->
+  <!-- From PyPI, not rosdep (README "On a ROS 2 Jazzy machine"): torch (its CPU build), mcap, zstandard, rosbags,
+       gymnasium, tensorboard; requirements.txt pins them. Their rosdep keys are missing, end-of-life or pip rules
+       that Ubuntu 24.04's PEP 668 refuses, and one missing key stops `rosdep install` for every dependency. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

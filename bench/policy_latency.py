@@ -30,7 +30,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.export import ALGORITHMS, export_random_policy
 from iltd3_nav.runtime import NavigationPolicy
 
@@ -160,6 +159,8 @@ def compare_trees(model: Path, against: Path, args: argparse.Namespace) -> None:
 
 
 def main() -> int:
+    from iltd3_nav.cli import HelpFormatter  # here, not at the top: --against workers import an older iltd3_nav
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--model", type=Path, help="also time this exported model")
     parser.add_argument("--calls", type=int, default=3000, help="timed act() calls per row")

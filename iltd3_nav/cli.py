@@ -28,13 +28,14 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
 
 class HelpFormatter(argparse.HelpFormatter):
     """Every ``iltd3 CMD --help``: descriptions keep their paragraphs and examples (docstring markup ``x`` reads
-    as `x`), and a flag's default is appended where it says something: not for on/off switches, required
-    flags, defaults of None, or help texts that already name their default."""
+    as `x`), and a flag's default is appended where it says something: not for one-way switches (``--no-x``),
+    required flags, empty defaults, or help texts that already name their default."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         default = action.default
-        if (action.required or action.nargs == 0 or default in (None, argparse.SUPPRESS) or "default" in text
+        switch = action.nargs == 0 and not isinstance(action, argparse.BooleanOptionalAction)  # --no-x: no default
+        if (action.required or switch or default in (None, argparse.SUPPRESS, "", [], ()) or "default" in text
                 or not action.option_strings):
             return text
         shown = " ".join(map(str, default)) if isinstance(default, list | tuple) else default
@@ -49,7 +50,8 @@ class HelpFormatter(argparse.HelpFormatter):
                 continue
             items = re.split(r"\n(?=- )", block)
             blocks.append("\n".join(textwrap.fill(" ".join(item.split()), width, initial_indent=indent,
-                                                   subsequent_indent=indent + "  " * item.startswith("- "))
+                                                   subsequent_indent=indent + "  " * item.startswith("- "),
+                                                   break_on_hyphens=False, break_long_words=False)
                                      for item in items))
         return "\n\n".join(blocks)
 

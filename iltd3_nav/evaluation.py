@@ -23,7 +23,7 @@ import numpy as np
 
 from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.recovery import RotateRecovery
-from iltd3_nav.safety import SafetyConfig, Supervisor
+from iltd3_nav.safety import SafetyConfig, State, Supervisor
 from iltd3_nav.sim.dwa import DWAController, teaching_dwa
 from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
 from iltd3_nav.sim.expert import ExpertController, teaching_expert
@@ -142,6 +142,8 @@ class SupervisedController(PolicyController):
         supervisor.on_odometry(now, *(float(value) for value in env.odom_pose[i]))
         supervisor.on_scan(now)
         decision = supervisor.drive(now, env.scan(i), scan_geometry(env, i), policy, stamp=now)
+        if decision.state == State.ERROR:  # the node would stop and say so; in the simulator it is a bug, not a run
+            raise RuntimeError(f"{self.name}, env {i} at {now:.1f} s: {decision.detail}")
         self.decisions += 1
         self.held_decisions += decision.held is True
         return decision.v, decision.w

@@ -171,6 +171,22 @@ def test_behind_the_safety_layer_a_model_stops_short_of_the_box_and_its_rule_tur
     assert run.outcome == "collision" and unguarded.held_decisions == 0
 
 
+class FailingStep(FullAheadStep):
+    def __call__(self, obs, state, step):
+        raise FloatingPointError("boom")
+
+
+def test_behind_the_safety_layer_a_fault_is_an_error_not_a_run(tmp_path):
+    """The node would stop the robot and report it; in the simulator a fault is a bug, and must not be counted
+    as a timeout of the run."""
+    export = pytest.importorskip("iltd3_nav.export")
+    controller = make_controller(model=export.export_random_policy(tmp_path / "m.pt"), safety=True)
+    controller.policy._decision = FailingStep(controller.policy._decision)
+    world = world_from_dict({**CROSSED, "moving": [], "time_limit": 2.0})
+    with pytest.raises(RuntimeError, match="policy failed: FloatingPointError: boom"):
+        evaluation.run_episodes(controller, world, [0], beams=360)
+
+
 def test_cli_safety_says_how_often_the_e_stop_held(room_file, tmp_path, capsys):
     export = pytest.importorskip("iltd3_nav.export")
     path = export.export_random_policy(tmp_path / "random.pt")

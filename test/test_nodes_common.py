@@ -165,7 +165,7 @@ def test_parameters_a_node_does_not_have_are_named_in_one_warning(ros_node):
     assert values == {"stop_distance": 0.4, "goal_tolerance": 0.3}
     assert len(lines) == 1, lines
     assert lines[0].startswith("ignored, not parameters of this node: colour, stop_distanse (did you mean "
-                               "stop_distance?)")
+                               "stop_distance?) (--help lists its parameters")
     assert "qos_overrides" not in lines[0] and "use_sim_time" not in lines[0]
 
 

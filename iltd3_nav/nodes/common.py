@@ -84,8 +84,12 @@ def read_parameters(
         value = prepare(p, node.get_parameter(p.name).value)
         if isinstance(p.default, float) and isinstance(value, int | float) and not isinstance(value, bool):
             value = float(value)
+        elif p.default is not None and value is None:  # rclpy reads an empty list (topics:=[]) as unset
+            raise StartupError(f"cannot start: parameter {p.name} is empty or unset")
         elif p.default is not None and type(value) is not type(p.default):
-            raise StartupError(f"cannot start: parameter {p.name}={value!r} must be a {type(p.default).__name__}")
+            kind = type(p.default).__name__
+            article = "an" if kind[0] in "aeiou" else "a"
+            raise StartupError(f"cannot start: parameter {p.name}={value!r} must be {article} {kind}")
         values[p.name] = value
     for name, allowed in (choices or {}).items():
         if values[name] not in allowed:
@@ -105,8 +109,8 @@ def warn_unknown_parameters(node: Node, known: Sequence[str]) -> None:
     for name in unknown:
         close = difflib.get_close_matches(name, known, n=1)
         hints.append(f"{name} (did you mean {close[0]}?)" if close else name)
-    node.get_logger().warning(f"ignored, not parameters of this node: {', '.join(hints)} "
-                              f"(`ros2 run iltd3_nav {node.get_name()} --help` lists them)")
+    node.get_logger().warning(f"ignored, not parameters of this node: {', '.join(hints)} (--help lists its "
+                              "parameters; an entry under /** in a shared params file may be meant for another node)")
 
 
 def ros_args_problem(error: Exception) -> str:

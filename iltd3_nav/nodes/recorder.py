@@ -41,7 +41,10 @@ PARAMETERS = [
 CHOICES = {"compression": ("zstd", "none")}
 SUMMARY = """Records teleop demonstrations (/scan, /odom, /cmd_vel, goals, /episode) to a rosbag2 MCAP bag, stamped
 with the node clock (use_sim_time:=true: simulation time from /clock). SIGINT/SIGTERM close a complete, indexed
-bag; a write error stops recording with status 1."""
+bag; a write error stops recording with status 1.
+Episodes: a /goal_pose starts a demonstration and the next one ends it; /episode (std_msgs/String: start, end,
+or end <outcome> such as end reached) marks them explicitly; `iltd3 dataset` cuts episodes from these, and
+gives a bag with neither hindsight goals."""
 
 
 def offered_qos(profile: QoSProfile) -> dict:
