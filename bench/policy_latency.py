@@ -159,8 +159,10 @@ def compare_trees(model: Path, against: Path, args: argparse.Namespace) -> None:
 
 
 def main() -> int:
-    from iltd3_nav.cli import HelpFormatter  # here, not at the top: --against workers import an older iltd3_nav
-
+    try:  # an --against worker runs this file with an older iltd3_nav, which may not have it
+        from iltd3_nav.cli import HelpFormatter
+    except ImportError:
+        HelpFormatter = argparse.RawDescriptionHelpFormatter  # noqa: N806
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--model", type=Path, help="also time this exported model")
     parser.add_argument("--calls", type=int, default=3000, help="timed act() calls per row")
