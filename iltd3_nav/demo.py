@@ -11,7 +11,7 @@ Two routes through the unseen test world. ``tour`` (default): a fixed waypoint t
 both halves and the doorway, the way a mapless local planner is used behind a global planner that hands it
 waypoints; each leg starts at its waypoint facing the next (a leg that failed restarts the robot there, as an
 operator would carry it), and the moving obstacles keep their time across legs (the operator puts the robot down
-only once every patrolling disc is 0.5 m clear of the waypoint). ``runs``: the benchmark's fixed
+only once every patrolling disc is 0.5 m clear of the waypoint and stays so for 2 s). ``runs``: the benchmark's fixed
 start/goal runs (5-14 m, most across the dividing wall), the ones ``iltd3 evaluate`` scores.
 
 Everything runs on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on its own ROS domain, so the demo's
@@ -40,6 +40,8 @@ from iltd3_nav.sim.world import World, WorldError, load_world
 
 WORLD = "test"
 READY_TIMEOUT = 90.0  # s of wall time for both nodes to come up (torch and the model load on a busy machine)
+DRIVING = ("navigating", "blocked", "reached")
+"""Navigator states that show it has a goal and fresh scans, odometry and clock from the simulator."""
 SLACK = 30.0  # s of wall time beyond an episode's simulated time limit before the demo gives up on it
 
 
@@ -111,12 +113,16 @@ def parse_args(argv: list[str]) -> Options:
 
 START_CLEARANCE = 0.5
 """Gap (m) every patrolling disc keeps from the robot when a tour leg starts (the env's rule for sampled starts)."""
+START_LOOKAHEAD = 2.0
+"""s after a tour leg starts during which the patrolling discs keep ``START_CLEARANCE`` from the waypoint: a disc
+that would reach the spot sooner is coming at the robot and has not passed."""
 
 
 def tour_leg(leg: int, t0: float, world: World | None = None) -> dict:
     """The /sim/reset request of tour leg ``leg``: from its waypoint, facing the next, obstacles at ``t0``, or
-    at the first time after it (0.5 s steps) at which the discs that patrol loops are ``START_CLEARANCE`` clear
-    of the waypoint: an operator waits for a disc to pass before putting the robot down on its path."""
+    at the first time after it (0.5 s steps) from which the discs that patrol loops stay ``START_CLEARANCE``
+    clear of the waypoint for ``START_LOOKAHEAD`` s: an operator waits for a disc to pass before putting the
+    robot down on its path (the random walkers are not predictable, so they are not waited for)."""
     from iltd3_nav.sim.env import VecNavEnv
     from iltd3_nav.sim.world import Run
 
@@ -125,10 +131,14 @@ def tour_leg(leg: int, t0: float, world: World | None = None) -> dict:
     env = VecNavEnv(world or load_world(WORLD), 1, beams=8, autoreset=False)
     env.reset(options={"runs": [Run(start, goal, t0)]})
     patrols = np.array([m.area is None for m in env.world.moving], dtype=bool)
-    waits = np.arange(0.0, 60.0, 0.5)
-    tracks = env.predict_obstacles(waits)[0][:, patrols]  # (waits, patrols, 2): exact for loop followers
+    step = 0.5
+    waits = np.arange(0.0, 60.0, step)
+    ahead = round(START_LOOKAHEAD / step)
+    times = np.arange(0.0, 60.0 + START_LOOKAHEAD + step / 2, step)
+    tracks = env.predict_obstacles(times)[0][:, patrols]  # (times, patrols, 2): exact for loop followers
     gap = np.hypot(*np.moveaxis(tracks - start[:2], -1, 0)) - env.obstacle_radii[patrols] - env.radius[0]
-    clear = np.flatnonzero(np.all(gap > START_CLEARANCE, axis=-1))
+    apart = np.all(gap > START_CLEARANCE, axis=-1)  # (times,)
+    clear = np.flatnonzero([apart[k:k + ahead + 1].all() for k in range(len(waits))])
     wait = float(waits[clear[0]]) if clear.size else 0.0
     return {"start": list(start), "goal": list(goal), "t0": t0 + wait}
 
@@ -240,10 +250,13 @@ class Operator:
         return predicate()
 
     def wait_ready(self, nodes: Nodes) -> None:
-        """Both nodes up and connected: the navigator has loaded its model and listens for goals."""
+        """Both nodes up and connected to each other: the navigator drives toward the goal of the simulator's first
+        episode, so the simulator's /goal_pose, /scan, /odom and /clock reach it. Without that wait the first leg's
+        clock could start before discovery between the two had finished, and the robot stood for seconds of it,
+        which moved every later leg's disc phases with the discovery time."""
         ready = self.wait(lambda: self.navigator_status is not None and self.episodes
-                          and self.reset_pub.get_subscription_count() >= 1
-                          and self.node.count_subscribers("/goal_pose") >= 1, READY_TIMEOUT, nodes)
+                          and self.navigator_status["state"] in DRIVING
+                          and self.reset_pub.get_subscription_count() >= 1, READY_TIMEOUT, nodes)
         if not ready:
             raise DemoError(f"the nodes did not come up within {READY_TIMEOUT:g} s (logs: {nodes.logs['sim']}, "
                             f"{nodes.logs['navigator']})")

@@ -80,6 +80,26 @@ def test_a_tour_leg_waits_for_a_patrolling_disc_to_leave_its_start():
     assert tour_leg(0, 12.5)["t0"] == 12.5  # a clear start is not delayed
 
 
+def test_a_tour_leg_waits_for_a_disc_that_is_coming_at_its_start():
+    from iltd3_nav.demo import START_CLEARANCE, START_LOOKAHEAD, TOUR, tour_leg
+    from iltd3_nav.sim import Run, VecNavEnv
+
+    env = VecNavEnv("test", 1, beams=8, autoreset=False)
+
+    def patrol_gaps(t0: float) -> np.ndarray:
+        """Gap between the standing robot at waypoint 3 and the nearest patrolling disc over the next 2 s."""
+        env.reset(options={"runs": [Run((*TOUR[3], 0.0), TOUR[4], t0)]})
+        patrols = [m.area is None for m in env.world.moving]
+        tracks = env.predict_obstacles(np.linspace(0.0, START_LOOKAHEAD, 9))[0][:, patrols]
+        return np.min(np.hypot(*np.moveaxis(tracks - TOUR[3], -1, 0)) - env.obstacle_radii[patrols]
+                      - env.radius[0], axis=-1)
+
+    # at 23 s (where the demo's fourth leg began) a patrolling disc is 0.9 m from waypoint 3 and heading for it
+    assert patrol_gaps(23.0)[0] > START_CLEARANCE > patrol_gaps(23.0).min()
+    leg = tour_leg(3, 23.0)
+    assert 23.0 < leg["t0"] < 60.0 and patrol_gaps(leg["t0"]).min() > START_CLEARANCE
+
+
 @pytest.mark.ros
 def test_demo_drives_goals_and_writes_its_figure_and_results(ros_env, tmp_path):
     """Two tour legs with an untrained policy (whatever it does, the demo must run each leg to its end)."""
