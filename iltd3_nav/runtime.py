@@ -49,11 +49,21 @@ class ModelError(ValueError):
     """A model file that cannot be used: missing, corrupt, not an exported policy, or an unknown format."""
 
 
+EXPORT_HINT = "`iltd3 export RUN_OR_CHECKPOINT -o model.pt` writes the file the navigator and evaluate load"
+
+
 def _read(path: Path) -> tuple[torch.jit.ScriptModule, dict]:
+    if path.is_dir():
+        hint = " (a training run: export it first)" if (path / "checkpoint.pt").is_file() else ""
+        raise ModelError(f"{path}: is a folder, not a model file{hint}; {EXPORT_HINT}")
     if not path.is_file():
         raise ModelError(f"{path}: no such model file")
     if not zipfile.is_zipfile(path):
         raise ModelError(f"{path}: not an exported model (not a TorchScript archive; corrupt or wrong file?)")
+    with zipfile.ZipFile(path) as archive:  # torch.save and torch.jit.save both write zips: data.pkl, and constants
+        names = archive.namelist()          # (code) only in the latter
+    if any(n.endswith("/data.pkl") for n in names) and not any(n.endswith("/constants.pkl") for n in names):
+        raise ModelError(f"{path}: a torch.save file (a training checkpoint?), not an exported model; {EXPORT_HINT}")
     extra = {METADATA_FILE: ""}
     try:
         with warnings.catch_warnings():  # torch 2.13 flags TorchScript as deprecated; it is still the format

@@ -181,6 +181,14 @@ def bag_demonstrations(bags: tuple[str, ...], history: int,
         if dataset.metadata.get(key, expected[key]) != expected[key]:
             raise ValueError(f"{', '.join(bags)}: dataset {key} {dataset.metadata[key]} differ from the "
                              f"simulator's {expected[key]} used for training; extract with the defaults")
+    period = dataset.metadata.get("options", {}).get("period", CONTROL_PERIOD)
+    if abs(period - CONTROL_PERIOD) > 1e-9:  # 0: one pair per scan, at the lidar's rate
+        rate = f"at the control period {CONTROL_PERIOD:g} s the model runs at, not {period or 'per scan'}"
+        if history > 1:  # windows of H pairs must span H control periods, as in the simulator and on the robot
+            raise ValueError(f"{', '.join(bags)}: pairs must be sampled {rate}; extract with "
+                             f"`iltd3 dataset ... --period {CONTROL_PERIOD:g}`")
+        print(f"iltd3 train: warning: {', '.join(bags)}: pairs are not sampled {rate} (`iltd3 dataset --period "
+              f"{CONTROL_PERIOD:g}`); a feed-forward clone does not mind", file=sys.stderr)
     rows = np.arange(len(dataset.obs))
     episode_step = rows - np.maximum.accumulate(np.where(dataset.episode_starts, rows, 0))
     seq, valid = episode_windows(dataset.obs, episode_step, history)
@@ -218,7 +226,7 @@ def train_il(run: RunConfig, agent: AgentConfig, out: Path, progress: bool) -> t
                 max(1, run.demo_steps // len(run.worlds)),
                 driver=None if actor is None else actor_driver(actor, run.num_envs),
                 execute_noise=run.execute_noise if actor is None else 0.0, seed=seed, progress=progress,
-                recovery=make_recovery(run))
+                recovery=make_recovery(run), label=f" (round {round_}, {Path(world).stem})")
             recorded.append(demos)
             pairs.append(demos.cloned_pairs(network.history))
             outcomes += demos.outcomes
@@ -522,6 +530,10 @@ def main(argv: list[str]) -> int:
     if args.resume and (ignored := sorted(given - RESUME_FLAGS)):
         parser.error(f"--resume continues the run with the settings it was started with; "
                      f"drop {', '.join('--' + name.replace('_', '-') for name in ignored)}")
+    minimums = {"episodes": 0 if args.algo == "il" else 1, "demo_steps": 1, "dagger_rounds": 0, "bc_epochs": 1}
+    for name, least in minimums.items():  # before minutes of imitation learning, not after
+        if getattr(args, name) < least:
+            parser.error(f"--{name.replace('_', '-')} must be >= {least}, got {getattr(args, name)}")
     if args.tensorboard and importlib.util.find_spec("tensorboard") is None:
         parser.error("TensorBoard logs need the tensorboard package (pip install tensorboard); or pass "
                      "--no-tensorboard for the CSV logs only")
@@ -541,6 +553,11 @@ def main(argv: list[str]) -> int:
             trainer = Trainer.resume(out, episodes=args.episodes if "episodes" in given else None,
                                      progress=args.progress, tensorboard=args.tensorboard,
                                      max_minutes=args.max_minutes if "max_minutes" in given else None)
+            done, asked = trainer.counters["episodes"], trainer.run.episodes
+            if trainer.run.algorithm != "il" and done >= asked:
+                print(f"iltd3 train: {out} already has {done} episodes (its target: {asked}); nothing to train: "
+                      "pass a larger --episodes to go on", file=sys.stderr)
+                return 0
         else:
             if (out / CHECKPOINT_NAME).exists():
                 print(f"iltd3 train: {out} already holds a run; use --resume or another --out", file=sys.stderr)

@@ -157,3 +157,16 @@ def test_shipped_model_reaches_goals_on_a_few_test_runs():
             obs, *_ = env.step(controller.act(obs, env))
         outcomes.append(env.outcome[0])
     assert "reached" in outcomes, outcomes
+
+
+def test_export_refuses_what_is_not_a_training_checkpoint_in_one_line(tmp_path, capsys):
+    from iltd3_nav.export import main as export_main
+
+    pickled_garbage = tmp_path / "garbage.pt"
+    pickled_garbage.write_bytes(b"garbage\x80\x04\x95")  # unpickles partway, then fails
+    model = export_random_policy(tmp_path / "model.pt")
+    for source, message in ((pickled_garbage, "not a readable checkpoint (UnpicklingError"),
+                            (model, "not an iltd3 training checkpoint (an exported model?")):
+        assert export_main([str(source), "-o", str(tmp_path / "out.pt")]) == 1
+        err = capsys.readouterr().err
+        assert err.startswith(f"iltd3 export: {source}: {message}") and err.count("\n") == 1, err

@@ -135,9 +135,15 @@ def test_bad_model_files_raise_model_error_naming_the_file(tmp_path):
     rewrite_metadata(good, future, format_version=99)
     plain = tmp_path / "plain.pt"
     torch.jit.save(torch.jit.script(torch.nn.Linear(2, 2)), str(plain))
+    checkpoint = tmp_path / "checkpoint.pt"  # what `iltd3 train` writes, before `iltd3 export`
+    torch.save({"format": "iltd3-checkpoint", "actor": torch.nn.Linear(2, 2).state_dict()}, checkpoint)
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "checkpoint.pt").write_bytes(checkpoint.read_bytes())
     expectations = {"missing.pt": "no such model file", "garbage.pt": "not an exported model",
                     truncated.name: "not an exported model|corrupt", other_zip.name: "corrupt",
-                    future.name: "format version 99", plain.name: "no metadata.json"}
+                    future.name: "format version 99", plain.name: "no metadata.json",
+                    checkpoint.name: "a torch.save file .a training checkpoint.*iltd3 export",
+                    "run": "is a folder, not a model file .a training run: export it first"}
     for name, message in expectations.items():
         with pytest.raises(ModelError, match=message) as error:
             NavigationPolicy.load(tmp_path / name)

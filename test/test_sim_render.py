@@ -29,6 +29,8 @@ def test_episode_png_and_gif(tmp_path, capsys):
 def test_bad_runs_are_reported(capsys):
     assert render.main(["--world", "test", "--controller", "dwa", "--runs", "70"]) == 2
     assert "run indices" in capsys.readouterr().err
+    assert render.main(["--world", "test", "--controller", "dwa", "--runs", "2-0"]) == 2  # selects nothing
+    assert "a range goes from low to high (e.g. 0-2)" in capsys.readouterr().err
 
 
 def test_no_moving_and_failures_draw_the_static_map_and_only_the_runs_that_failed(tmp_path, capsys, monkeypatch):

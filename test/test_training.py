@@ -27,7 +27,7 @@ def rows(run):
         return list(csv.DictReader(f))
 
 
-def test_il_td3_trains_switches_worlds_resumes_and_exports(tmp_path):
+def test_il_td3_trains_switches_worlds_resumes_and_exports(tmp_path, capsys):
     run = tmp_path / "run"
     assert train_main(["--algo", "il-td3", "--episodes", "3", "--out", str(run), *TOY]) == 0
     first = rows(run)
@@ -48,6 +48,7 @@ def test_il_td3_trains_switches_worlds_resumes_and_exports(tmp_path):
     assert int(resumed[-1]["env_steps"]) > int(first[-1]["env_steps"])
     assert train_main(["--resume", "--out", str(run), "--no-progress", "--no-tensorboard"]) == 0
     assert rows(run) == resumed, "without --episodes a resumed run keeps its own target (5), not the default 1000"
+    assert "nothing to train: pass a larger --episodes" in capsys.readouterr().err
 
     model = tmp_path / "m.pt"
     assert export_main([str(run), "-o", str(model)]) == 0
@@ -211,6 +212,18 @@ def test_bags_normalised_with_other_limits_are_refused(tmp_path, capsys):
     assert "action_limits" in capsys.readouterr().err
 
 
+def test_bags_sampled_per_scan_are_refused_for_windows_and_warned_about_otherwise(tmp_path, capsys):
+    from iltd3_nav.dataset import main as dataset_main
+
+    assert dataset_main([str(SHIPPED_BAG), "-o", str(tmp_path / "per_scan.npz")]) == 0  # no --period 0.1
+    bags = ["--bags", str(tmp_path / "per_scan.npz")]
+    assert train_main(["--algo", "il", *bags, "--il-lstm", "--history", "3", "--out", str(tmp_path / "lstm"),
+                       *BAG_TOY]) == 1
+    assert "pairs must be sampled at the control period 0.1 s" in capsys.readouterr().err
+    assert train_main(["--algo", "il", *bags, "--out", str(tmp_path / "ff"), *BAG_TOY]) == 0
+    assert "warning:" in capsys.readouterr().err
+
+
 def test_il_trains_from_a_real_teleop_drive(tmp_path, shared_data):
     """The Neato keyboard-teleop bag (rosbag2 sqlite3, hindsight goal) trains IL and exports a loadable policy."""
     demos, policy = il_from_bags(tmp_path, shared_data / "real-bags/neato-lds-teleop/test-bag")
@@ -301,4 +314,14 @@ def test_missing_tensorboard_is_one_clear_line_before_any_work(tmp_path, monkeyp
         train_main(["--algo", "il", "--out", str(tmp_path / "run")])
     assert stop.value.code == 2
     assert "pip install tensorboard); or pass --no-tensorboard" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("flags", [["--episodes", "0"], ["--episodes", "-1"], ["--demo-steps", "0"],
+                                   ["--dagger-rounds", "-1"], ["--bc-epochs", "0"]])
+def test_budgets_that_train_nothing_are_refused_before_any_work(tmp_path, capsys, flags):
+    with pytest.raises(SystemExit) as stop:
+        train_main(["--algo", "il-td3", "--out", str(tmp_path / "run"), *flags])
+    assert stop.value.code == 2
+    assert f"{flags[0]} must be >= " in capsys.readouterr().err
     assert not (tmp_path / "run").exists()

@@ -107,12 +107,13 @@ def actor_driver(actor: Actor, num_envs: int) -> Driver:
 
 
 def collect_demonstrations(controller, env, steps: int, *, driver: Driver | None = None, execute_noise: float = 0.0,
-                           seed: int = 0, progress: bool = True,
-                           recovery: RotateRecovery | None = None) -> Demonstrations:
+                           seed: int = 0, progress: bool = True, recovery: RotateRecovery | None = None,
+                           label: str = "") -> Demonstrations:
     """Label ``env`` (an autoresetting VecNavEnv) with ``controller`` (the evaluation Controller protocol).
 
     The env is stepped with the controller's action, or with ``driver``'s when given, plus ``execute_noise``,
     passed through ``recovery`` when given (the rule the policy will carry: it drives as the policy will).
+    ``label`` goes into the progress bar (which round, which world).
     """
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
@@ -124,7 +125,8 @@ def collect_demonstrations(controller, env, steps: int, *, driver: Driver | None
     record: dict[str, list] = {k: [] for k in ("obs", "action", "executed", "reward", "next_obs", "terminated",
                                                "episode_step", "recovering")}
     outcomes: list[str] = []
-    for _ in tqdm(range(steps), desc="expert demonstrations", unit="step", disable=not progress):
+    desc = ("expert demonstrations" if driver is None else "DAgger: the clone drives, the expert labels") + label
+    for _ in tqdm(range(steps), desc=desc, unit="step", disable=not progress):
         action = np.asarray(controller.act(obs, env), dtype=np.float32)
         proposal = action if driver is None else np.asarray(driver(obs, new_episode), dtype=np.float32)
         executed = np.clip(proposal + rng.normal(0.0, execute_noise, action.shape), -1, 1).astype(np.float32)

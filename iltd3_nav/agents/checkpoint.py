@@ -9,6 +9,8 @@ arrays, so they load with ``weights_only=False``; never load one from an untrust
 
 from __future__ import annotations
 
+import pickle
+import warnings
 from pathlib import Path
 
 import torch
@@ -44,9 +46,11 @@ def load_checkpoint(path: str | Path) -> dict:
     """Read a checkpoint; ValueError naming the file when it is not one (or of an unknown version)."""
     path = Path(path)
     try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
-    except (RuntimeError, OSError, EOFError, ValueError) as error:
-        raise ValueError(f"{path}: not a readable checkpoint ({error})") from error
+        with warnings.catch_warnings():  # an exported model loads as a TorchScript zip: refused below, in words
+            warnings.simplefilter("ignore", UserWarning)
+            data = torch.load(path, map_location="cpu", weights_only=False)
+    except (RuntimeError, OSError, EOFError, ValueError, pickle.UnpicklingError) as error:
+        raise ValueError(f"{path}: not a readable checkpoint ({type(error).__name__}: {error})") from error
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not an iltd3 training checkpoint (an exported model? those are already "
                          "what the navigator loads)")

@@ -156,6 +156,8 @@ def _parse_runs(text: str, available: int) -> list[int]:
     indices: list[int] = []
     for part in text.split(","):
         lo, _, hi = part.partition("-")
+        if int(hi or lo) < int(lo):
+            raise ValueError(f"--runs {part}: a range goes from low to high (e.g. {hi}-{lo})")
         indices += list(range(int(lo), int(hi or lo) + 1))
     if available and any(not 0 <= i < available for i in indices):
         raise ValueError(f"run indices must be in 0..{available - 1}")
