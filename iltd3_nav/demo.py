@@ -300,31 +300,11 @@ def _nanoseconds(stamp) -> int:
 
 def save_figure(world: World, trajectories: list[Trajectory], path: Path) -> Path:
     """All goals in one picture: the map, each run's path coloured by outcome, its start and goal numbered."""
-    import matplotlib
+    from iltd3_nav.sim.render import save_png
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
-
-    from iltd3_nav.sim.render import OUTCOME_COLOURS, draw_trajectory, draw_world
-
-    fig, ax = plt.subplots(figsize=(7.5, 7.5))
-    draw_world(ax, world)
-    for t in trajectories:
-        draw_trajectory(ax, t)
-        ax.annotate(str(t.run), t.poses[0, :2], textcoords="offset points", xytext=(4, 4), fontsize=8)
-        ax.annotate(str(t.run), t.goal, textcoords="offset points", xytext=(5, -9), fontsize=8, color="tab:green")
-    handles = [Line2D([], [], color=c, label=o) for o, c in OUTCOME_COLOURS.items() if o]
-    handles += [Line2D([], [], color="tab:purple", lw=0.8, label="moving obstacles"),
-                Line2D([], [], ls="", marker="o", color="tab:blue", label="start"),
-                Line2D([], [], ls="", marker="*", ms=10, color="tab:green", label="goal")]
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     reached = sum(t.outcome == "reached" for t in trajectories)
-    ax.set_title(f"iltd3 demo: {world.name} world, {reached}/{len(trajectories)} goals reached (run numbers)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return save_png(world, trajectories, path,
+                    title=f"iltd3 demo: {world.name} world, {reached}/{len(trajectories)} goals reached (run numbers)")
 
 
 def run_demo(options: Options) -> int:

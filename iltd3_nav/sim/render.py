@@ -63,16 +63,38 @@ def draw_trajectory(ax, trajectory, *, robot_radius: float = 0.2) -> None:
     ax.plot(*trajectory.goal, "*", ms=10, color="tab:green")
 
 
-def save_png(world: World, trajectories: Sequence, path: Path, *, runs: bool = False) -> Path:
+def save_png(world: World, trajectories: Sequence, path: Path, *, runs: bool = False,
+             title: str | None = None) -> Path:
+    """The world with ``trajectories`` drawn over it, each start and goal labelled with its run number, and a
+    legend of what the colours and markers mean; the title says how many reached their goal."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
-    fig, ax = plt.subplots(figsize=(7, 7))
+    fig, ax = plt.subplots(figsize=(7.5, 7.5))
     draw_world(ax, world, runs=runs)
-    for trajectory in trajectories:
-        draw_trajectory(ax, trajectory)
+    for t in trajectories:
+        draw_trajectory(ax, t)
+        ax.annotate(str(t.run), t.poses[0, :2], textcoords="offset points", xytext=(4, 4), fontsize=8)
+        ax.annotate(str(t.run), t.goal, textcoords="offset points", xytext=(5, -9), fontsize=8, color="tab:green")
+    handles = [Line2D([], [], color="black", lw=1.5, label="static map"),
+               Line2D([], [], color="tab:purple", lw=0.8,
+                      label="moving obstacles: tracks; dashed: patrol loops, dotted: random-walk areas")]
+    if trajectories:
+        outcomes = [t.outcome for t in trajectories]
+        handles += [Line2D([], [], color=c, label=f"{o} ({outcomes.count(o)})")
+                    for o, c in OUTCOME_COLOURS.items() if o and o in outcomes]
+        handles += [Line2D([], [], ls="", marker="o", color="tab:blue", label="start (run number)"),
+                    Line2D([], [], ls="", marker="*", ms=10, color="tab:green", label="goal"),
+                    Line2D([], [], ls="", marker="o", ms=10, mfc="none", color="tab:gray", label="where it ended")]
+        reached = outcomes.count("reached")
+        ax.set_title(title or f"{world.name} world: {reached}/{len(trajectories)} runs reached their goal")
+    elif runs:
+        handles += [Line2D([], [], ls="", marker="o", ms=3, color="tab:blue", label="fixed runs: start"),
+                    Line2D([], [], ls="", marker="*", ms=6, color="tab:green", label="goal")]
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
