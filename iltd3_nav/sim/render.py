@@ -166,7 +166,12 @@ def main(argv: list[str]) -> int:
         print(f"iltd3 render: {exc}", file=sys.stderr)
         return 2
     drawn = [t for t in trajectories if t.outcome != "reached"] if args.failures else trajectories
-    print(save_png(world, drawn, args.output))
+    reached = sum(t.outcome == "reached" for t in trajectories)
+    title = f"{getattr(controller, 'name', args.controller)} on {world.name}"
+    title += " without its moving obstacles" if args.no_moving else ""
+    title += (f": the {len(drawn)} of {len(trajectories)} runs that failed" if args.failures
+              else f": {reached}/{len(trajectories)} runs reached their goal")
+    print(save_png(world, drawn, args.output, title=title))
     for t, i in zip(trajectories, indices, strict=True):
         print(f"run {i}: {t.outcome} after {t.time_s:.1f} s, reward {t.reward:.1f}")
     if args.gif and drawn:
