@@ -298,18 +298,11 @@ def _nanoseconds(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def save_figure(world: World, trajectories: list[Trajectory], path: Path) -> Path:
-    """All goals in one picture: the map, each run's path coloured by outcome, its start and goal numbered."""
-    from iltd3_nav.sim.render import save_png
-
-    reached = sum(t.outcome == "reached" for t in trajectories)
-    return save_png(world, trajectories, path,
-                    title=f"iltd3 demo: {world.name} world, {reached}/{len(trajectories)} goals reached (run numbers)")
-
-
 def run_demo(options: Options) -> int:
     import rclpy
     from tqdm import tqdm
+
+    from iltd3_nav.sim.render import reached_summary, save_png
 
     world = load_world(WORLD)
     options.out.mkdir(parents=True, exist_ok=True)
@@ -343,7 +336,8 @@ def run_demo(options: Options) -> int:
         operator.close()
         rclpy.try_shutdown()
         nodes.stop()
-    figure = save_figure(world, trajectories, options.out / "trajectories.png")
+    figure = save_png(world, trajectories, options.out / "trajectories.png",
+                      title=f"iltd3 demo: {world.name} world, {reached_summary(trajectories)} (run numbers)")
     (options.out / "results.json").write_text(json.dumps(
         {"model": str(options.model), "world": WORLD, "route": options.route, "speed_up": options.speed_up,
          "beams": options.beams,

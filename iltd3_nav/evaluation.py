@@ -328,13 +328,13 @@ def main(argv: list[str]) -> int:
         print(json.dumps(result.summary()))
         return 0
     avg_time = "n/a" if result.avg_time_s is None else f"{result.avg_time_s:.1f} s"
-    lidar = [f"{args.beams} beams", f"noise {args.noise:g} m" if args.noise else "",
+    conditions = [f"{args.beams} beams", f"noise {args.noise:g} m" if args.noise else "",
              f"{args.dropout:g} dropped as {args.dropout_value}" if args.dropout else "",
              f"latency {args.latency} steps" if args.latency else "", f"seed {args.seed}" if args.seed else "",
              ", ".join(f"{k} {v:g} m" for k, v in safety_params.items())]
     print(f"{args.model or args.baseline}{' behind the safety layer' if args.safety else ''} on {args.world}"
           f"{' without its moving obstacles' if args.no_moving else ''}"
-          f" ({result.episodes} episodes, {', '.join(filter(None, lidar))})")
+          f" ({result.episodes} episodes, {', '.join(filter(None, conditions))})")
     print(f"  success rate     {100 * result.success_rate:.1f} %")
     print(f"  avg time (succ.) {avg_time}")
     print(f"  avg reward       {result.avg_reward:.1f}")

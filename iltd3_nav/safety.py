@@ -363,16 +363,17 @@ class Supervisor:
         the e-stop held its last command), and the proposal is filtered. ``geometry`` is LaserScan's
         (angle_min, angle_increment, range_min, range_max); the keywords are the lidar's mounting and encodings
         (``perception.abstract_scan``)."""
-        scan_options = dict(yaw_offset=yaw_offset, zero_means=zero_means, above_max_means=above_max_means)
         try:
             report = inspect_scan(ranges, *geometry, stop_half_width=self.config.stop_half_width,
-                                  stop_distance=self.config.stop_distance, lidar_x_offset=lidar_x_offset,
-                                  **scan_options)
+                                  stop_distance=self.config.stop_distance, yaw_offset=yaw_offset,
+                                  lidar_x_offset=lidar_x_offset, zero_means=zero_means,
+                                  above_max_means=above_max_means)
         except Exception as error:  # last resort: nothing a driver sends may kill the node and leave v standing
             report = ScanReport(0, 0.0, 0.0, False, f"unreadable scan: {type(error).__name__}: {error}")
         return self.decide(now, report, lambda pose, goal: policy.act(
-            ranges, *geometry, pose=pose, goal=goal, stamp=stamp, lidar_x_offset=lidar_x_offset, held=self.held,
-            **scan_options))
+            ranges, *geometry, pose=pose, goal=goal, stamp=stamp, yaw_offset=yaw_offset,
+            lidar_x_offset=lidar_x_offset, zero_means=zero_means, above_max_means=above_max_means,
+            held=self.held))
 
     def watchdog(self, now: float) -> Decision | None:
         """For a timer: a stop decision when input went stale while a goal is active (scans drive

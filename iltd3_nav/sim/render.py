@@ -63,10 +63,15 @@ def draw_trajectory(ax, trajectory, *, robot_radius: float = 0.2) -> None:
     ax.plot(*trajectory.goal, "*", ms=10, color="tab:green")
 
 
+def reached_summary(trajectories: Sequence) -> str:
+    """How many of ``trajectories`` reached their goal, for a picture's title."""
+    return f"{sum(t.outcome == 'reached' for t in trajectories)}/{len(trajectories)} runs reached their goal"
+
+
 def save_png(world: World, trajectories: Sequence, path: Path, *, runs: bool = False,
              title: str | None = None) -> Path:
     """The world with ``trajectories`` drawn over it, each start and goal labelled with its run number, and a
-    legend of what the colours and markers mean; the title says how many reached their goal."""
+    legend of what the colours and markers mean; the title (default: the world and ``reached_summary``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -89,8 +94,7 @@ def save_png(world: World, trajectories: Sequence, path: Path, *, runs: bool = F
         handles += [Line2D([], [], ls="", marker="o", color="tab:blue", label="start (run number)"),
                     Line2D([], [], ls="", marker="*", ms=10, color="tab:green", label="goal"),
                     Line2D([], [], ls="", marker="o", ms=10, mfc="none", color="tab:gray", label="where it ended")]
-        reached = outcomes.count("reached")
-        ax.set_title(title or f"{world.name} world: {reached}/{len(trajectories)} runs reached their goal")
+        ax.set_title(title or f"{world.name} world: {reached_summary(trajectories)}")
     elif runs:
         handles += [Line2D([], [], ls="", marker="o", ms=3, color="tab:blue", label="fixed runs: start"),
                     Line2D([], [], ls="", marker="*", ms=6, color="tab:green", label="goal")]
@@ -166,11 +170,10 @@ def main(argv: list[str]) -> int:
         print(f"iltd3 render: {exc}", file=sys.stderr)
         return 2
     drawn = [t for t in trajectories if t.outcome != "reached"] if args.failures else trajectories
-    reached = sum(t.outcome == "reached" for t in trajectories)
     title = f"{getattr(controller, 'name', args.controller)} on {world.name}"
     title += " without its moving obstacles" if args.no_moving else ""
     title += (f": the {len(drawn)} of {len(trajectories)} runs that failed" if args.failures
-              else f": {reached}/{len(trajectories)} runs reached their goal")
+              else f": {reached_summary(trajectories)}")
     print(save_png(world, drawn, args.output, title=title))
     for t, i in zip(trajectories, indices, strict=True):
         print(f"run {i}: {t.outcome} after {t.time_s:.1f} s, reward {t.reward:.1f}")
