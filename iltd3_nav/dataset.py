@@ -117,17 +117,6 @@ class Report:
         if count:
             self.dropped[reason] = self.dropped.get(reason, 0) + int(count)
 
-    def merge(self, other: Report) -> None:
-        self.scans += other.scans
-        self.kept += other.kept
-        self.episodes += other.episodes
-        self.clipped_commands += other.clipped_commands
-        for reason, count in other.dropped.items():
-            self.drop(reason, count)
-        self.goal_mode.update(other.goal_mode)
-        self.clock.update(other.clock)
-        self.warnings += other.warnings
-
     def summary(self) -> str:
         lines = [f"scans read: {self.scans}, kept: {self.kept} in {self.episodes} episodes"]
         lines += [f"  dropped ({reason}): {count}" for reason, count in sorted(self.dropped.items())]

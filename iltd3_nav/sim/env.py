@@ -34,7 +34,6 @@ from iltd3_nav.sim.world import Run, World, load_world
 MAX_SUBSTEP_MOTION = 0.02
 """Largest combined robot + obstacle displacement (m) within one collision-checked substep."""
 
-OUTCOMES = ("", "reached", "collision", "timeout")
 DROPOUT_CODES = {"inf": np.inf, "zero": 0.0, "nan": np.nan}
 _BOUND_MARGIN = 1e-9
 """Slack (m) taken off clearance lower bounds per substep, far above their floating-point error."""
@@ -192,7 +191,6 @@ class VecNavEnv:
         self._next_run = 0
         self._allocate(m)
         self._rng = np.random.default_rng(seed)
-        self._seeded = True
 
     # ------------------------------------------------------------------ state
     def _allocate(self, m: int) -> None:
