@@ -226,12 +226,14 @@ def breakdown_row(node, beams: int, calls: int) -> dict:
     scan, odom = bench_messages(beams)
     ranges = np.frombuffer(scan.ranges, dtype=np.float32)
     geometry = (scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max)
+    config = node.supervisor.config  # the node's e-stop band, as Supervisor.drive passes it
     return {
         "beams": beams,
         "handler_us": mean_us(lambda: (node.on_odom(odom), node.on_scan(scan)), calls),
         "policy_act_us": mean_us(lambda: node.policy.act(ranges, *geometry, pose=(0.0, 0.0, 0.0), goal=(100.0, 0.0),
                                                          stamp=time.monotonic()), calls),
-        "inspect_scan_us": mean_us(lambda: inspect_scan(ranges, *geometry, stop_half_width=0.2), calls),
+        "inspect_scan_us": mean_us(lambda: inspect_scan(ranges, *geometry, stop_half_width=config.stop_half_width,
+                                                        stop_distance=config.stop_distance), calls),
     }
 
 

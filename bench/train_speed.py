@@ -4,7 +4,7 @@ For each actor-critic algorithm: the simulator alone (random actions; the baseli
 acting (its networks + history windows + replay writes), and gradient updates/s at the paper's batch of 80.
 The last column is the whole training loop's env-steps/s at ``--updates-per-step`` (what ``iltd3 train`` runs).
 
-    python bench/train_speed.py [--num-envs 8] [--seconds 5] [--updates-per-step 0.5]
+    python bench/train_speed.py [--num-envs 8] [--seconds 5] [--updates-per-step 0.25] [--world train-3]
 """
 
 from __future__ import annotations

@@ -455,7 +455,7 @@ def _interpolate_odom(t: np.ndarray, odom: np.ndarray, max_gap: float) -> tuple[
 
 
 def _commands_in_effect(t: np.ndarray, cmds: np.ndarray, timeout: float) -> tuple[np.ndarray, np.ndarray]:
-    """(v, w) of the last command received before each scan, and a mask of scans that have one."""
+    """(v, w) of the last command received at or before each scan, and a mask of scans that have one."""
     if len(cmds) == 0:
         return np.zeros((len(t), 2)), np.zeros(len(t), dtype=bool)
     cmds = cmds[np.argsort(cmds[:, 0], kind="stable")]

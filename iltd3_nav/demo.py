@@ -7,7 +7,7 @@ operator: it asks the simulator for each goal in turn (/sim/reset; the simulator
 path length and minimum clearance, and draws every trajectory into one PNG (like the paper's real-robot figure).
 Node logs go to the output folder.
 
-Two routes through the unseen test world. ``tour`` (default): a fixed waypoint tour, legs of 1.5-3.4 m through
+Two routes through the unseen test world. ``tour`` (default): a fixed waypoint tour, legs of 1.5-4.1 m through
 both halves and the doorway, the way a mapless local planner is used behind a global planner that hands it
 waypoints; each leg starts at its waypoint facing the next (a leg that failed restarts the robot there, as an
 operator would carry it), and the moving obstacles keep their time across legs (the operator puts the robot down

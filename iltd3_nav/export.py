@@ -74,7 +74,8 @@ def export_policy(
 ) -> Path:
     """Script the decision step of ``actors`` (+ selecting ``critic``) and write it with its metadata.
 
-    ``network`` is the recurrent networks' config (it sets H and the LSTM width); feed-forward actors ignore it.
+    ``network`` is the recurrent networks' config: it sets H (each actor's own cell sets its width) and is recorded
+    as metadata.
     ``recovery``: the rule the runtime applies after each decision (``iltd3_nav.recovery``), if it was trained with one.
     """
     observation = observation or ObservationSpec()

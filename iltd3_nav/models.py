@@ -2,7 +2,7 @@
 
 All networks take a window of the last H normalised states, ``seq`` of shape (B, H, obs_dim) with the newest
 state last, plus ``valid`` (B, H): False marks steps before the episode began (left padding). Feed-forward
-networks (H = 1 or ``lstm_hidden = 0``) read only ``seq[:, -1]``.
+networks (``lstm_hidden = 0``) read only ``seq[:, -1]``.
 
 Why the LSTM runs cell by cell from a zero state over exactly the window: the robot must decide in well under
 100 us, so the exported policy cannot re-run an H-step LSTM per decision. It instead keeps H staggered LSTM

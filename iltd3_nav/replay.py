@@ -31,9 +31,10 @@ from pathlib import Path
 
 from iltd3_nav.bagio import BagError, BagWriter, TopicInfo, jazzy_store, qos_profile
 from iltd3_nav.cli import HelpFormatter
+from iltd3_nav.safety import State
 
-ACTIVE_STATES = {"navigating", "blocked", "stale-input"}
-"""Navigator states in which every scan gets an answer on /cmd_vel (see iltd3_nav.safety.State)."""
+ACTIVE_STATES = {state.value for state in State if state not in (State.IDLE, State.REACHED)}
+"""Navigator states in which every scan gets an answer on /cmd_vel (zeros while faulted; ``Decision.active``)."""
 
 
 class ReplayError(RuntimeError):
@@ -181,7 +182,7 @@ def _time_msg(t_ns: int):
 
 
 def replay(args: argparse.Namespace) -> tuple[int, int]:
-    """Play the bag; returns (scans played, commands recorded)."""
+    """Play the bag; returns (scans played, navigator messages recorded: commands and status)."""
     import rclpy
     from tqdm import tqdm
 
@@ -279,7 +280,7 @@ def _settle(node, seconds: float) -> None:
 
 def _wait_for_answer(node, answered: int, timeout: float) -> None:
     """Spin until the navigator answered the scan just played. Once it has answered before and is no longer
-    navigating (reached, idle, error) it answers no more scans: no waiting then."""
+    pursuing a goal (reached, idle) it answers no more scans: no waiting then."""
     import rclpy
 
     deadline = time.monotonic() + timeout
@@ -314,9 +315,9 @@ def main(argv: list[str]) -> int:
     if args.rate < 0 or not math.isfinite(args.rate):
         parser.error("--rate must be >= 0")
     try:
-        scans, commands = replay(args)
+        scans, recorded = replay(args)
     except (ReplayError, BagError) as err:
         print(f"iltd3 replay: {err}", file=sys.stderr)
         return 1
-    print(f"replayed {scans} scans from {args.bag}; recorded {commands} navigator messages to {args.out}")
+    print(f"replayed {scans} scans from {args.bag}; recorded {recorded} navigator messages to {args.out}")
     return 0

@@ -331,7 +331,14 @@ class NavigationPolicy:
         module, metadata = _read(path)
         try:
             policy = cls(module, metadata, path, engine)
+            built_for = metadata.get("network", {}).get("obs_dim")
+            if built_for is not None and built_for != policy.spec.size:
+                raise ModelError(f"{path}: model does not match its metadata: the network was built for {built_for} "
+                                 f"inputs, the observation it describes has {policy.spec.size} "
+                                 f"({policy.spec.sectors} sectors + goal distance and angle)")
             policy.decide(np.zeros(policy.spec.size, dtype=np.float32), 0.0)
+        except ModelError:
+            raise
         except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as error:
             raise ModelError(f"{path}: model does not run with its metadata ({error})") from error
         policy.reset()

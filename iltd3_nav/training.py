@@ -4,8 +4,8 @@ Schedule (paper): three training worlds of rising difficulty, switched every 100
 train-3, train-1, ...), counted over all vectorised envs together (``--worlds`` changes the list). IL is cloned
 from expert demonstrations recorded on the same worlds; IL-TD3 first does exactly that, then trains TD3-LSTM with
 the frozen IL actor as the second proposer. A run folder holds ``episodes.csv`` (one row per finished episode),
-``bc.csv``, TensorBoard events (``tb/``), ``config.json`` and ``checkpoint.pt`` (latest; ``--resume`` continues
-from it, ``iltd3 export RUN -o model.pt`` exports it).
+``bc.csv``, ``demonstrations.json``, TensorBoard events (``tb/``), ``config.json`` and ``checkpoint.pt`` (latest;
+``--resume`` continues from it, ``iltd3 export RUN -o model.pt`` exports it).
 """
 
 from __future__ import annotations

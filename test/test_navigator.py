@@ -127,7 +127,7 @@ def test_bad_model_refuses_to_start_with_one_clear_line(launch, model, tmp_path)
         tmp_path / "missing.pt": "no such model file",
         garbage: "not an exported model",
         truncated: "not an exported model",
-        mismatched_model(model, tmp_path / "mismatched.pt"): "does not run with its metadata",
+        mismatched_model(model, tmp_path / "mismatched.pt"): "built for 38 inputs, the observation it describes has 42",
     }
     assert not zipfile.is_zipfile(truncated)
     procs = {path: launch([*executable("navigator"), "--ros-args", "-p", f"model_path:={path}"])

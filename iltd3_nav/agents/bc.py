@@ -1,8 +1,10 @@
-"""Imitation learning: behaviour cloning of expert (state, action) pairs by MSE (the IL actor, feed-forward unless
+"""Imitation learning: behaviour cloning of a teacher's (state, action) pairs (the IL actor, feed-forward unless
 ``AgentConfig.il_lstm``; IL-TD3's warm start clones its recurrent TD3-LSTM actor on the same pairs' windows).
 
-This is the paper's L(theta) = mean ||pi_theta(s) - a_expert||^2 minimised by gradient descent (Adam here).
-Demonstrations come from the simulator's privileged expert (``teaching_expert()``) driving the vectorised env.
+By default this is the paper's L(theta) = mean ||pi_theta(s) - a_expert||^2 minimised by gradient descent (Adam
+here); ``bc_mode_width > 0`` swaps in a mode-seeking loss (``imitation_loss``). Demonstrations come from a teacher
+controller driving the vectorised env (``training.TEACHERS``: the privileged planner ``teaching_expert()`` by
+default, or the DWA teacher).
 While recording, the executed action may be perturbed by Gaussian noise (``execute_noise``) while the expert's
 clean action is the label (DART, Laskey et al. 2017): the clone then also sees states slightly off the expert's
 path and learns to recover from them, which plain cloning of perfect runs never shows it. With a ``driver``
@@ -29,7 +31,7 @@ from iltd3_nav.recovery import RotateRecovery
 
 @dataclass
 class Demonstrations:
-    """Rollouts labelled by the expert (driven by it or, in DAgger rounds, by the clone) in vector-step layout
+    """Rollouts labelled by the teacher (driven by it or, in DAgger rounds, by the clone) in vector-step layout
     (T, E, ...), so they can also seed a replay buffer in order. Every env starts an episode at t = 0."""
 
     obs: np.ndarray

@@ -1,8 +1,9 @@
 """Training checkpoints: everything ``iltd3 train --resume`` and ``iltd3 export`` need, in one torch file.
 
-Layout: ``format``/``version``, ``algorithm``, ``agent_config``, ``networks`` ({name: {config, state_dict}} for
-``il_actor``, ``actor``, ``critic1``, ``critic2`` as the algorithm has them), ``env`` (observation spec, action
-limits, control period, training worlds), ``progress`` (counters), ``seed``, and for resuming ``trainer``
+Layout: ``format``/``version``, ``algorithm``, ``agent_config``, ``run`` (the run's settings, ``RunConfig``),
+``networks`` ({name: {config, state_dict}} for ``il_actor``, ``actor``, ``critic1``, ``critic2`` as the algorithm
+has them), ``env`` (observation spec, action limits, control period, training worlds, whether they were
+randomised, the recovery rule or None), ``progress`` (counters), ``seed``, and for resuming ``trainer``
 (agent optimisers and targets, replay buffer, RNG states). Checkpoints are our own files and hold numpy
 arrays, so they load with ``weights_only=False``; never load one from an untrusted source.
 """

@@ -9,8 +9,9 @@
   on them; the TD target uses the TD3 target actor only (the IL actor is not trained here). Our addition
   (``warm_start``): the TD3-LSTM actor starts as a clone of the same demonstrations and is held for
   ``critic_warmup`` critic updates.
-Losses (the issue's): critic smooth_l1(Q1, y) + smooth_l1(Q2, y), y = r + gamma (1 - terminated) min(Q1', Q2');
-actor -mean Q1(s, pi(s)).
+Losses (the issue's): critic smooth_l1(Q1, y) + smooth_l1(Q2, y), y = reward_scale * r + gamma (1 - terminated)
+min(Q1', Q2'); actor -mean Q1(s, pi(s)), except IL-TD3 with ``il_regularization`` alpha > 0 (the default), whose
+actor loss is -alpha Q1 / mean|Q1| + (pi - pi_IL)^2 (``actor_loss``).
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """``ros2 run iltd3_nav navigator``: the exported policy driving a robot from /scan and /odom to a goal.
 
 A thin adapter: ``iltd3_nav.runtime.NavigationPolicy`` turns scans into velocities (it owns the history),
-``iltd3_nav.safety.Supervisor`` decides what may go to the motors. This file only converts messages, and tells
-the policy when the e-stop held its last command (its rotate recovery then counts the robot as standing).
+``iltd3_nav.safety.Supervisor`` decides what may go to the motors (and, in ``Supervisor.drive``, tells the policy
+when the e-stop held its last command, so its rotate recovery counts the robot as standing). This file only
+converts messages.
 
 Topics (names are parameters; remaps work too):
   in   /scan        sensor_msgs/LaserScan        sensor-data QoS (best effort; reliable publishers connect too)
@@ -19,6 +20,7 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
 import rclpy
@@ -31,6 +33,7 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Empty, String
 
 from iltd3_nav.nodes.common import ConfiguredNode, Param, StartupError, check_cli, read_parameters, run_node
+from iltd3_nav.perception import AboveMaxMeaning, ZeroMeaning
 from iltd3_nav.runtime import ModelError, NavigationPolicy
 from iltd3_nav.safety import (
     Decision,
@@ -39,13 +42,12 @@ from iltd3_nav.safety import (
     Supervisor,
     clamp_limits,
 )
-from iltd3_nav.sim.robot import ActionLimits
 
 NODE_NAME = "navigator"
 SOURCE_MODEL = Path(__file__).resolve().parents[2] / "models" / "iltd3.pt"
 WATCHDOG_PERIOD = 0.05  # s; the stale-input stop goes out at most this late after the timeout
 STATUS_PERIOD = 0.5  # s; status heartbeat besides the immediate message on every state change
-PROBE_STEPS = 3  # start-up calls: prove the model runs, and let TorchScript optimise before the first scan
+PROBE_STEPS = 3  # start-up calls: prove the model acts over a few control periods (history, rule) before a scan
 
 
 PARAMETERS = (
@@ -61,26 +63,27 @@ PARAMETERS = (
     Param("trust_goal_frame", False, "accept goals in any frame as odometry coordinates (only if the frames coincide)"),
     Param("goal_x", math.nan, "start-up goal x (m, odometry frame); NaN: wait for /goal_pose"),
     Param("goal_y", math.nan, "start-up goal y (m, odometry frame); NaN: wait for /goal_pose"),
-    Param("goal_tolerance", 0.3, "m; the goal counts as reached within this distance"),
+    Param("goal_tolerance", SafetyConfig.goal_tolerance, "m; the goal counts as reached within this distance"),
     Param("max_linear_velocity", 0.0, "m/s cap on |v|, clamped to the model's limits; 0: the model's v_max"),
     Param("max_angular_velocity", 0.0, "rad/s cap on |w|, clamped to the model's limits; 0: the model's w_max"),
-    Param("max_linear_acceleration", 0.0, "m/s^2 limit on policy commands; 0: off (stops are never smoothed)"),
-    Param("max_angular_acceleration", 0.0, "rad/s^2 limit on policy commands; 0: off"),
+    Param("max_linear_acceleration", SafetyConfig.max_linear_accel,
+          "m/s^2 limit on policy commands; 0: off (stops are never smoothed)"),
+    Param("max_angular_acceleration", SafetyConfig.max_angular_accel, "rad/s^2 limit on policy commands; 0: off"),
     Param("lidar_yaw_offset", 0.0, "rad added to every beam bearing (lidar mounted rotated about z)"),
     Param("lidar_x_offset", 0.0, "m the lidar sits ahead of the base centre (negative: behind); the e-stop and "
           "the policy's sectors are taken from the base centre"),
     Param("zero_range_means", "invalid", "how the driver's 0.0 ranges read: invalid | no_return | too_close"),
     Param("above_max_range_means", "no_return", "ranges > range_max read as: no_return | invalid"),
-    Param("stale_timeout", 0.5, "s; scan or odometry older than this stops the robot"),
-    Param("stop_distance", 0.3, "m of travel along the commanded arc; a valid return the robot would sweep "
-                                "within it stops v (turning in place stays allowed)"),
-    Param("stop_half_width", 0.2, "m; half width of the band swept along that arc (the robot's half width, "
-                                  "plus any margin you want kept; sim robot: 0.2)"),
+    Param("stale_timeout", SafetyConfig.stale_timeout, "s; scan or odometry older than this stops the robot"),
+    Param("stop_distance", SafetyConfig.stop_distance, "m of travel along the commanded arc; a valid return the "
+          "robot would sweep within it stops v (turning in place stays allowed)"),
+    Param("stop_half_width", SafetyConfig.stop_half_width, "m; half width of the band swept along that arc (the "
+          "robot's half width, plus any margin you want kept; sim robot: 0.2)"),
     Param("control_mode", "scan", "scan: decide on every scan | period: on a timer at the model's control period"),
 )
 CHOICES = {
-    "zero_range_means": ("invalid", "no_return", "too_close"),
-    "above_max_range_means": ("no_return", "invalid"),
+    "zero_range_means": get_args(ZeroMeaning),
+    "above_max_range_means": get_args(AboveMaxMeaning),
     "control_mode": ("scan", "period"),
 }
 
@@ -100,7 +103,7 @@ def load_policy(path: Path) -> NavigationPolicy:
     """Load and probe the model: a file that loads but cannot act on a plain scan is refused at start."""
     try:
         policy = NavigationPolicy.load(path)
-        beams, period = 360, float(policy.metadata["control_period"])
+        beams, period = 360, policy.period
         for step in range(PROBE_STEPS):  # one decision per control period, as on the robot
             v, w = policy.act(np.full(beams, 2.0), -math.pi, 2 * math.pi / beams, 0.1, 10.0,
                               pose=(0.0, 0.0, 0.0), goal=(1.0, 0.0), stamp=step * period)
@@ -157,7 +160,7 @@ class NavigatorNode(ConfiguredNode):
     def _setup(self) -> None:
         values = read_parameters(self, PARAMETERS, CHOICES)
         get = values.__getitem__
-        for name in ("lidar_yaw_offset", "lidar_x_offset"):  # NaN would silently switch the e-stop off
+        for name in ("lidar_yaw_offset", "lidar_x_offset"):  # refuse at start, not an error on every scan
             if not math.isfinite(get(name)):
                 raise StartupError(f"cannot start: parameter {name}={get(name)!r} must be a finite number")
         self.scan_options = dict(yaw_offset=get("lidar_yaw_offset"), zero_means=get("zero_range_means"),
@@ -170,8 +173,7 @@ class NavigatorNode(ConfiguredNode):
         path = Path(get("model_path")).expanduser() if get("model_path") else default_model_path()
         self.policy = load_policy(path)
         try:
-            model_limits = ActionLimits.from_dict(self.policy.metadata["action_limits"])  # the shared contract
-            limits = clamp_limits(model_limits, get("max_linear_velocity"), get("max_angular_velocity"))
+            limits = clamp_limits(self.policy.limits, get("max_linear_velocity"), get("max_angular_velocity"))
             config = SafetyConfig(
                 limits=limits, stale_timeout=get("stale_timeout"), goal_tolerance=get("goal_tolerance"),
                 stop_distance=get("stop_distance"), stop_half_width=get("stop_half_width"),
@@ -196,7 +198,7 @@ class NavigatorNode(ConfiguredNode):
         self.latest_scan: tuple[LaserScan, float] | None = None  # with its receive time
         self.period_mode = get("control_mode") == "period"
         if self.period_mode:
-            self.create_timer(float(self.policy.metadata["control_period"]), self.on_control_timer)
+            self.create_timer(self.policy.period, self.on_control_timer)
 
         goal = get("goal_x"), get("goal_y")
         if math.isfinite(goal[0]) != math.isfinite(goal[1]):
@@ -353,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
     if (status := check_cli(argv, NODE_NAME, SUMMARY, PARAMETERS)) is not None:
         return status
-    torch.set_num_threads(1)  # a small network per scan: threads cost more than they give, and starve the DDS
+    torch.set_num_threads(1)  # torch runs only at load (the numpy step's check); threads would starve the DDS
     return run_node(argv, NODE_NAME, NavigatorNode, stop=stop_robot)
 
 

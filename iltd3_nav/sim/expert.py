@@ -5,8 +5,8 @@ position and velocity - and drives like a careful teleoperator: smooth commands,
 limits. Two layers:
 
 1. A geodesic cost-to-go field to the goal over a 0.1 m grid of the static map (wavefront relaxation; cells
-   where the robot would come within ``plan_margin`` of a wall are blocked, cells within ``comfort`` of them cost
-   more, so paths keep off walls and the default expert's still fit the 0.8 m gap). ``plan_margin`` must be at
+   where the robot would come within ``plan_margin`` of a wall are blocked, cells within ``CostField``'s ``comfort`` of
+   them cost more, so paths keep off walls and the default expert's still fit the 0.8 m gap). ``plan_margin`` must be at
    least the local planner's ``static_margin`` wherever that margin closes a gap: a path the planner refuses to
    follow stalls the robot in front of it.
 2. A local planner that rolls the commands reachable from the previous one (a dynamic window over a fan of
@@ -57,7 +57,9 @@ class CostField:
         return np.clip(ij[..., 1], 0, self.shape[0] - 1), np.clip(ij[..., 0], 0, self.shape[1] - 1)
 
     def compute(self, goals: np.ndarray, max_iterations: int = 2000) -> np.ndarray:
-        """Fields (G, H, W) of metres-to-goal (comfort-weighted); ``BLOCKED`` or more where unreachable."""
+        """Fields (G, H, W) of metres-to-goal (comfort-weighted). Blocked cells stay finite: each one a path
+        crosses adds about ``resolution * BLOCKED``, so any cell reached only through them costs far more than
+        any free path."""
         goals = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
         field = np.full((len(goals), *self.shape), np.inf)
         r, c = self.cell(goals)

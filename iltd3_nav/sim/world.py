@@ -86,7 +86,7 @@ class World:
         return d
 
     def sample_free(self, rng: np.random.Generator, n: int, clearance: float) -> np.ndarray:
-        """``n`` points at least ``clearance`` from static obstacles and moving-obstacle loops (rejection)."""
+        """``n`` points at least ``clearance`` from static obstacles (rejection sampling)."""
         x0, y0, x1, y1 = self.bounds
         out = np.empty((0, 2))
         for _ in range(200):
