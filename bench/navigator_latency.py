@@ -29,6 +29,7 @@ import argparse
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -37,6 +38,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
+from iltd3_nav.processes import cpu_seconds
 
 WARMUP = 50
 DRAIN_S = 1.0
@@ -56,12 +59,6 @@ class Result:
     p99_ms: float
     max_ms: float
     cpu_ms_per_scan: float
-
-
-def cpu_seconds(pid: int) -> float:
-    """utime + stime of a process (Linux /proc)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def echo_main() -> int:
@@ -89,15 +86,10 @@ def echo_main() -> int:
 
 def navigator_command(model: Path, executor: str) -> list[str]:
     """The installed navigator (as ``ros2 run`` resolves it), else the module from this source tree."""
-    try:
-        from ament_index_python.packages import get_package_prefix
+    from iltd3_nav.processes import node_command
 
-        path = Path(get_package_prefix("iltd3_nav")) / "lib" / "iltd3_nav" / "navigator"
-        command = [str(path)] if path.exists() else None
-    except Exception:  # not in the ament index: fall back to the source tree
-        command = None
     prefix = f"/bench/{executor}"
-    return [*(command or [sys.executable, "-m", "iltd3_nav.nodes.navigator"]), "--executor", executor, "--ros-args",
+    return [*node_command("navigator"), "--executor", executor, "--ros-args",
             "-r", f"__node:=navigator_{executor}", "-p", f"model_path:={model}", "-p", "goal_x:=100.0",
             "-p", "goal_y:=0.0", "-p", f"scan_topic:={prefix}/scan", "-p", f"odom_topic:={prefix}/odom",
             "-p", f"cmd_vel_topic:={prefix}/cmd_vel"]
@@ -308,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
                 results.append(bench.run("echo", "single", procs["echo"].pid, beams, max(args.rates), args.scans))
             print_table(results)  # before the shutdown, so a node that is slow to stop loses no figures
             for proc in procs.values():
-                proc.send_signal(2)
+                proc.send_signal(signal.SIGINT)  # Ctrl-C: the navigator must exit cleanly
             for name, proc in procs.items():
                 try:
                     if proc.wait(timeout=10) != 0:

@@ -19,15 +19,10 @@ import os
 import subprocess
 import sys
 import time
-from pathlib import Path
+
+from iltd3_nav.processes import cpu_seconds, stop_processes
 
 CONNECT_TIMEOUT_S = 30.0
-
-
-def cpu_seconds(pid: int) -> float:
-    """utime + stime of a process (Linux /proc)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def env_steps_per_second(beams: int, steps: int = 50, repeats: int = 5) -> float:
@@ -77,8 +72,7 @@ def measure(node, executable: str, env: dict, beams: int, speed_up: float,
         return achieved, steps / wall, 1e3 * cpu / max(steps, 1)
     finally:
         node.destroy_subscription(sub)
-        proc.send_signal(15)  # SIGTERM: SIGINT is ignored in children of background jobs
-        proc.wait(timeout=10)
+        stop_processes([proc])
 
 
 def main(argv: list[str]) -> int:
@@ -92,12 +86,13 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
 
     import rclpy
-    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+    from iltd3_nav.processes import NotInstalledError, installed_node
 
     try:
-        executable = str(Path(get_package_prefix("iltd3_nav")) / "lib" / "iltd3_nav" / "sim")
-    except PackageNotFoundError:
-        print("iltd3_nav is not in the ament index: `make build` and source install/setup.bash", file=sys.stderr)
+        executable = str(installed_node("sim"))
+    except NotInstalledError as error:
+        print(f"sim_node_rate: {error}", file=sys.stderr)
         return 1
     env = {**os.environ, "ROS_DOMAIN_ID": str(150 + os.getpid() % 50), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     os.environ.update(ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"], ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")

@@ -51,6 +51,7 @@ from iltd3_nav.perception import (
     goal_features,
     normalize_observation,
     wrap_angle,
+    yaw_from_quaternion,
 )
 from iltd3_nav.sim.robot import ActionLimits
 
@@ -202,10 +203,6 @@ def _stamp(sec: int, nanosec: int) -> float:
     return sec + nanosec * 1e-9 if sec or nanosec else math.nan
 
 
-def _yaw(qx: float, qy: float, qz: float, qw: float) -> float:
-    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-
-
 def _topic_roles(options: ExtractOptions) -> dict[str, tuple[str, tuple[str, ...]]]:
     return {
         options.scan_topic: ("scan", (SCAN_TYPE,)),
@@ -226,7 +223,7 @@ def _add(streams: Streams, role: str, t: float, msg) -> None:
     elif role == "odom":
         pose = msg.pose.pose
         q = pose.orientation
-        streams.odom.append((t, stamp, pose.position.x, pose.position.y, _yaw(q.x, q.y, q.z, q.w)))
+        streams.odom.append((t, stamp, pose.position.x, pose.position.y, yaw_from_quaternion(q.x, q.y, q.z, q.w)))
     elif role == "cmd":
         twist = getattr(msg, "twist", msg)  # TwistStamped wraps a Twist
         streams.cmds.append((t, stamp, twist.linear.x, twist.angular.z))
@@ -273,7 +270,7 @@ def _add_cdr_fast(streams: Streams, role: str, t: float, raw: bytes | memoryview
     elif role == "odom":
         child_end = _cdr_string_end(raw, _align(_cdr_string_end(raw, 12), 4))
         x, y, _, qx, qy, qz, qw = _POSE.unpack_from(raw, _align(child_end, 8))
-        streams.odom.append((t, _stamp(*_STAMP.unpack_from(raw, 4)), x, y, _yaw(qx, qy, qz, qw)))
+        streams.odom.append((t, _stamp(*_STAMP.unpack_from(raw, 4)), x, y, yaw_from_quaternion(qx, qy, qz, qw)))
     elif role == "cmd" and len(raw) == 52:  # a plain Twist: two Vector3 of float64 right after the header
         v, _, _, _, _, w = _TWIST.unpack_from(raw, 4)
         streams.cmds.append((t, math.nan, v, w))

@@ -24,7 +24,6 @@ import argparse
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -36,6 +35,8 @@ import numpy as np
 
 from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.evaluation import Trajectory
+from iltd3_nav.perception import yaw_from_quaternion
+from iltd3_nav.processes import NotInstalledError, installed_node, stop_processes
 from iltd3_nav.sim.world import World, WorldError, load_world
 
 WORLD = "test"
@@ -144,17 +145,11 @@ def tour_leg(leg: int, t0: float, world: World | None = None) -> dict:
 
 
 def executable(name: str) -> str:
-    """The installed node, resolved the way ``ros2 run iltd3_nav NAME`` resolves it."""
-    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
-
+    """The installed node (never the source tree: the demo shows what ``ros2 run`` runs)."""
     try:
-        path = Path(get_package_prefix("iltd3_nav")) / "lib" / "iltd3_nav" / name
-    except PackageNotFoundError:
-        raise DemoError("iltd3_nav is not in the ament index: run `make demo`, or `make build` and "
-                        "`source install/setup.bash` first") from None
-    if not path.exists():
-        raise DemoError(f"{path} is missing: rebuild with `make build`")
-    return str(path)
+        return str(installed_node(name))
+    except NotInstalledError as error:
+        raise DemoError(f"{error} (or run `make demo`)") from None
 
 
 class Nodes:
@@ -184,16 +179,7 @@ class Nodes:
                                 + f" (log: {self.logs[name]})")
 
     def stop(self) -> None:
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)  # SIGINT is ignored in children of background jobs
-        deadline = time.monotonic() + 10.0
-        for proc in self.procs.values():
-            try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_processes(self.procs.values())
 
 
 def _ros_value(value) -> str:
@@ -229,7 +215,7 @@ class Operator:
 
     def _on_odom(self, msg) -> None:
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
-        yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+        yaw = yaw_from_quaternion(q.x, q.y, q.z, q.w)
         self.poses.append((_nanoseconds(msg.header.stamp), (p.x, p.y, yaw)))
 
     def _on_obstacles(self, msg) -> None:

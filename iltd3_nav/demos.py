@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -29,22 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from iltd3_nav.cli import HelpFormatter
+from iltd3_nav.perception import yaw_from_quaternion
+from iltd3_nav.processes import node_command, stop_processes
 from iltd3_nav.sim.robot import ActionLimits, RobotConfig
 
 RECORDED_TOPICS = ["/scan", "/odom", "/cmd_vel", "/goal_pose", "/episode", "/sim/outcome"]
-
-
-def node_command(name: str) -> list[str]:
-    """How ``ros2 run iltd3_nav NAME`` would start a node: the installed executable, else this Python."""
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
-
-        path = Path(get_package_prefix("iltd3_nav")) / "lib" / "iltd3_nav" / name
-        if path.exists():
-            return [str(path)]
-    except (ImportError, PackageNotFoundError):
-        pass
-    return [sys.executable, "-c", f"import sys; from iltd3_nav.nodes.{name} import main; sys.exit(main())"]
 
 
 def ros_list(values: list) -> str:
@@ -53,10 +41,8 @@ def ros_list(values: list) -> str:
 
 
 class Processes:
-    """Child nodes, stopped with SIGTERM (then SIGKILL after a grace period) in reverse start order.
-
-    SIGTERM, not SIGINT: children of a backgrounded shell job ignore SIGINT, and a recorder that only gets the
-    SIGKILL would leave a bag without its index."""
+    """Child nodes, stopped in reverse start order (``stop_processes``: the recorder last, so it closes its bag
+    after the others)."""
 
     def __init__(self) -> None:
         self.procs: list[tuple[str, subprocess.Popen]] = []
@@ -70,14 +56,7 @@ class Processes:
         return next((name for name, proc in self.procs if proc.poll() is not None), None)
 
     def stop(self, grace: float = 15.0) -> None:
-        for _, proc in reversed(self.procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=grace)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_processes([proc for _, proc in reversed(self.procs)], grace)
 
 
 def make_driver(world, runs, limits: ActionLimits, rate: float):
@@ -118,7 +97,7 @@ def make_driver(world, runs, limits: ActionLimits, rate: float):
 
         def on_odom(self, msg) -> None:
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
-            self.pose = np.array([p.x, p.y, np.arctan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y**2 + q.z**2))])
+            self.pose = np.array([p.x, p.y, yaw_from_quaternion(q.x, q.y, q.z, q.w)])
 
         def on_obstacles(self, msg) -> None:
             if not msg.markers:

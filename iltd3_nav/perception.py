@@ -55,6 +55,11 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(angle) + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
+    """Yaw (rad, REP 103) of an orientation quaternion's components, as /odom gives the robot's heading."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 def sector_centers(sectors: int = DEFAULT_SECTORS) -> np.ndarray:
     """Bearing (rad) at the centre of each sector, in sector order."""
     width = 2.0 * math.pi / sectors

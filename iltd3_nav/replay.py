@@ -100,6 +100,8 @@ def make_replayer(args: argparse.Namespace, writer: BagWriter):
     from sensor_msgs.msg import LaserScan
     from std_msgs.msg import String
 
+    from iltd3_nav.nodes.common import time_msg
+
     reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     sensor = qos_profile_sensor_data
@@ -157,7 +159,7 @@ def make_replayer(args: argparse.Namespace, writer: BagWriter):
         def tick(self, t_ns: int) -> None:
             if t_ns > self.now_ns:
                 self.now_ns = t_ns
-                self.clock_pub.publish(Clock(clock=_time_msg(t_ns + self.clock_offset_ns)))
+                self.clock_pub.publish(Clock(clock=time_msg(t_ns + self.clock_offset_ns)))
 
         def play(self, role: str, t_ns: int, data: bytes) -> None:
             self.tick(t_ns)
@@ -168,17 +170,11 @@ def make_replayer(args: argparse.Namespace, writer: BagWriter):
             from rclpy.serialization import serialize_message
 
             msg = PoseStamped()
-            msg.header.stamp, msg.header.frame_id = _time_msg(t_ns), frame
+            msg.header.stamp, msg.header.frame_id = time_msg(t_ns), frame
             msg.pose.position.x, msg.pose.position.y, msg.pose.orientation.w = float(x), float(y), 1.0
             return bytes(serialize_message(msg))
 
     return Replayer()
-
-
-def _time_msg(t_ns: int):
-    from builtin_interfaces.msg import Time
-
-    return Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
 
 
 def replay(args: argparse.Namespace) -> tuple[int, int]:

@@ -23,6 +23,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import rclpy
+from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
@@ -43,6 +44,11 @@ class Param:
     name: str
     default: str | bool | int | float | list | None
     help: str
+
+
+def time_msg(nanoseconds: int) -> Time:
+    """builtin_interfaces/Time of an integer nanosecond count, exactly (no float seconds in between)."""
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
 class StartupError(Exception):

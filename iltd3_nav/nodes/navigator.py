@@ -25,7 +25,7 @@ from typing import get_args
 import numpy as np
 import rclpy
 import torch
-from geometry_msgs.msg import PoseStamped, Quaternion, Twist, TwistStamped
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
@@ -33,7 +33,7 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Empty, String
 
 from iltd3_nav.nodes.common import ConfiguredNode, Param, StartupError, check_cli, read_parameters, run_node
-from iltd3_nav.perception import AboveMaxMeaning, ZeroMeaning
+from iltd3_nav.perception import AboveMaxMeaning, ZeroMeaning, yaw_from_quaternion
 from iltd3_nav.runtime import ModelError, NavigationPolicy
 from iltd3_nav.safety import (
     Decision,
@@ -146,11 +146,6 @@ def history_time(stamp: float, received: float, tolerance: float) -> tuple[float
     return stamp, None
 
 
-def yaw_of(q: Quaternion) -> float:
-    """Yaw (rad) of a geometry_msgs/Quaternion."""
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
 class NavigatorNode(ConfiguredNode):
     """Declares the parameters, loads the model, wires topics to the Supervisor. Raises StartupError."""
 
@@ -248,8 +243,8 @@ class NavigatorNode(ConfiguredNode):
     def on_odom(self, msg: Odometry) -> None:
         if (now := self.input_time()) is None:
             return
-        p = msg.pose.pose
-        self.supervisor.on_odometry(now, p.position.x, p.position.y, yaw_of(p.orientation))
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        self.supervisor.on_odometry(now, p.x, p.y, yaw_from_quaternion(q.x, q.y, q.z, q.w))
 
     def on_goal(self, msg: PoseStamped) -> None:
         frame, x, y = msg.header.frame_id, msg.pose.position.x, msg.pose.position.y

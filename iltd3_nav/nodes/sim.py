@@ -45,7 +45,15 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from iltd3_nav.nodes.common import ConfiguredNode, Param, StartupError, check_cli, read_parameters, run_node
+from iltd3_nav.nodes.common import (
+    ConfiguredNode,
+    Param,
+    StartupError,
+    check_cli,
+    read_parameters,
+    run_node,
+    time_msg,
+)
 from iltd3_nav.sim.env import DROPOUT_CODES, Randomization, VecNavEnv
 from iltd3_nav.sim.robot import RobotConfig
 from iltd3_nav.sim.world import Run, WorldError, load_world
@@ -83,10 +91,6 @@ CHOICES = {"on_done": ON_DONE, "dropout_value": tuple(DROPOUT_CODES)}
 
 def quaternion(yaw: float) -> Quaternion:
     return Quaternion(z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
-
-
-def stamp(nanoseconds: int) -> Time:
-    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
 def parse_request(request: object) -> Run | int | None:
@@ -250,7 +254,7 @@ class SimNode(ConfiguredNode):
         if not self.publish_goal:
             return
         goal = PoseStamped()
-        goal.header.stamp, goal.header.frame_id = stamp(self.sim_ns), self.frames[0]
+        goal.header.stamp, goal.header.frame_id = time_msg(self.sim_ns), self.frames[0]
         goal.pose.position.x, goal.pose.position.y = (float(v) for v in self.current.goal)
         goal.pose.orientation.w = 1.0
         self.goal_pub.publish(goal)
@@ -312,7 +316,7 @@ class SimNode(ConfiguredNode):
         self.sim_ns += self.step_ns
         if not self.done:
             self.min_clearance = min(self.min_clearance, float(self.env.clearance()[0]))
-        now = stamp(self.sim_ns)
+        now = time_msg(self.sim_ns)
         self.clock_pub.publish(ClockMsg(clock=now))
         self.publish_odometry(now)
         self.scan_msg.header.stamp = now

@@ -1,0 +1,61 @@
+"""The package's nodes as child processes (the demo, ``iltd3 demos``, the benchmarks), and their CPU time.
+
+Nodes are found the way ``ros2 run iltd3_nav NAME`` finds them, so what runs is what a user runs, and stopped
+with SIGTERM: children of a backgrounded shell job ignore SIGINT, and a recorder that only gets the SIGKILL
+would leave a bag without its index. Importing this module needs no ROS.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Iterable
+from pathlib import Path
+
+
+class NotInstalledError(RuntimeError):
+    """The package is not in the ament index, or its executable is missing; the message says what to run."""
+
+
+def installed_node(name: str) -> Path:
+    """The installed executable of node ``name`` (``lib/iltd3_nav/NAME`` under the package's ament prefix)."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    except ImportError:
+        raise NotInstalledError("ament_index_python is missing: `make build` and `source env.sh` first") from None
+    try:
+        path = Path(get_package_prefix("iltd3_nav")) / "lib" / "iltd3_nav" / name
+    except PackageNotFoundError:
+        raise NotInstalledError("iltd3_nav is not in the ament index: `make build` and `source env.sh` (or "
+                               "`source install/setup.bash`) first") from None
+    if not path.exists():
+        raise NotInstalledError(f"{path} is missing: rebuild with `make build`")
+    return path
+
+
+def node_command(name: str) -> list[str]:
+    """The command line of node ``name``: the installed executable, else this source tree's module."""
+    try:
+        return [str(installed_node(name))]
+    except NotInstalledError:
+        return [sys.executable, "-m", f"iltd3_nav.nodes.{name}"]
+
+
+def stop_processes(procs: Iterable[subprocess.Popen], grace: float = 10.0) -> None:
+    """SIGTERM each process in turn and wait up to ``grace`` s for it, then SIGKILL it."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def cpu_seconds(pid: int) -> float:
+    """CPU time (utime + stime, s) a process has used so far (Linux /proc): the benchmarks' CPU per message."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
