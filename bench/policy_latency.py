@@ -30,7 +30,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from iltd3_nav.export import ALGORITHMS, export_random_policy
+from iltd3_nav.agents.config import ALGORITHMS
+from iltd3_nav.export import export_random_policy
 from iltd3_nav.runtime import NavigationPolicy
 
 ENGINES = ("torchscript", "numpy")

@@ -29,7 +29,7 @@ import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Header, Message, Schema
+from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
@@ -345,7 +345,6 @@ class McapContents:
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     messages: list[RawMessage] = field(default_factory=list)
-    profile: str = ""
     problem: str | None = None
 
     def add(self, record) -> None:
@@ -355,8 +354,6 @@ class McapContents:
             self.schemas[record.id] = record
         elif isinstance(record, Channel):
             self.channels[record.id] = record
-        elif isinstance(record, Header):
-            self.profile = record.profile
 
 
 _RECORD = struct.Struct("<BQ")  # opcode, length

@@ -39,14 +39,17 @@ import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
 
 from iltd3_nav.bagio import BagError, jazzy_store, read_mcap
 from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.perception import (
+    AboveMaxMeaning,
     ObservationSpec,
     ScanError,
+    ZeroMeaning,
     abstract_scan,
     goal_features,
     normalize_observation,
@@ -80,8 +83,8 @@ class ExtractOptions:
     limits: ActionLimits = field(default_factory=ActionLimits)
     yaw_offset: float = 0.0
     lidar_x_offset: float = 0.0
-    zero_means: str = "invalid"
-    above_max_means: str = "no_return"
+    zero_means: ZeroMeaning = "invalid"
+    above_max_means: AboveMaxMeaning = "no_return"
     clock: str = "auto"
     max_clock_offset: float = 1.0
     goal_tolerance: float = 0.3
@@ -685,7 +688,7 @@ def _metadata(sources: list[str], options: ExtractOptions, report: Report, datas
         "sources": sources,
         "observation": options.spec.to_dict(),
         "action_limits": options.limits.to_dict(),
-        "scan_period": float(np.median(periods)) if periods else None,
+        "sample_period": float(np.median(periods)) if periods else None,  # the lidar's, or --period
         "options": options.to_dict(),
         "report": asdict(report),
     }
@@ -751,9 +754,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="lidar yaw in the robot frame (rad; the navigator's lidar_yaw_offset)")
     p.add_argument("--lidar-x-offset", type=float, default=d.lidar_x_offset,
                    help="m the lidar sits ahead of the base centre (the navigator's lidar_x_offset)")
-    p.add_argument("--zero-means", "--zero-range-means", choices=["invalid", "no_return", "too_close"],
+    p.add_argument("--zero-means", "--zero-range-means", choices=get_args(ZeroMeaning),
                    default=d.zero_means, help="what a 0.0 range means (the navigator's zero_range_means)")
-    p.add_argument("--above-max-means", "--above-max-range-means", choices=["no_return", "invalid"],
+    p.add_argument("--above-max-means", "--above-max-range-means", choices=get_args(AboveMaxMeaning),
                    default=d.above_max_means,
                    help="what a range above range_max means (the navigator's above_max_range_means)")
     p.add_argument("--clock", choices=["auto", "header", "log"], default=d.clock,
@@ -771,6 +774,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--drop-stationary", action="store_true", help="drop stretches where the robot stands still")
     p.add_argument("--stationary-time", type=float, default=d.stationary_time,
                    help="shortest standstill dropped (s)")
+    p.add_argument("--stationary-speed", type=float, default=d.stationary_speed,
+                   help="standing: commanded and odometry speed below this (m/s)")
+    p.add_argument("--stationary-turn", type=float, default=d.stationary_turn,
+                   help="standing: commanded and odometry turn rate below this (rad/s)")
     p.add_argument("--drop-outcomes", nargs="*", default=list(d.drop_outcomes), metavar="OUTCOME",
                    help="drop episodes whose /episode end mark names one of these (e.g. collision timeout)")
     p.add_argument("--period", type=float, default=d.period,
@@ -799,6 +806,7 @@ def main(argv: list[str]) -> int:
             hindsight_segment=args.hindsight_segment,
             command_timeout=args.command_timeout, max_odom_gap=args.max_odom_gap,
             drop_stationary=args.drop_stationary, stationary_time=args.stationary_time,
+            stationary_speed=args.stationary_speed, stationary_turn=args.stationary_turn,
             min_episode_steps=args.min_episode_steps, period=args.period, drop_outcomes=tuple(args.drop_outcomes))
         dataset, report = extract(args.bags, options, progress=True)
     except (DatasetError, ValueError) as err:

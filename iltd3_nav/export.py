@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from iltd3_nav.agents.config import check_algorithm
 from iltd3_nav.models import Actor, Critic, NetworkConfig, StreamingPolicy
 from iltd3_nav.perception import ObservationSpec
 from iltd3_nav.recovery import RecoveryConfig
@@ -32,7 +33,6 @@ YAW_CONVENTION = "REP 103: x forward, y left, yaw counter-clockwise from +x (rad
 CONTROL_PERIOD = 0.1
 """Seconds between decisions in training (the simulator's dt); the runtime samples history at this period."""
 
-ALGORITHMS = ("il", "ddpg", "td3", "td3-lstm", "il-td3")
 PROPOSERS = {"il": ("il_actor",), "ddpg": ("actor",), "td3": ("actor",), "td3-lstm": ("actor",),
              "il-td3": ("il_actor", "actor")}
 """Which trained actors propose actions in the exported policy, in order; only il-td3 adds a selecting critic."""
@@ -80,8 +80,7 @@ def export_policy(
     """
     observation = observation or ObservationSpec()
     action_limits = action_limits or ActionLimits()
-    if algorithm not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algorithm!r}; expected one of {ALGORITHMS}")
+    check_algorithm(algorithm)
     if network.obs_dim != observation.size:
         raise ValueError(f"networks take {network.obs_dim} inputs but the observation has {observation.size}")
     histories = {a.config.history for a in actors if a.config.recurrent}

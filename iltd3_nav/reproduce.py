@@ -44,8 +44,9 @@ METRICS = ("success_rate", "avg_time_s", "avg_reward", "collisions", "timeouts")
 
 
 RESUMABLE = ("episodes", "max_minutes", "checkpoint_every")
-"""Run settings a resumed run may change (it trains on, under another cap; more episodes, never fewer); any other
-difference means the run folder holds a different experiment."""
+"""Run settings that do not make another experiment: the budget, which a resumed run may change (it trains on,
+under another cap; more episodes, never fewer), and how often checkpoints were written. Any other difference means
+the run folder holds a different experiment."""
 IMITATION = ("demo_steps", "execute_noise", "dagger_rounds", "teacher", "bags", "bc_lr", "bc_epochs", "bc_batch_size",
              "il_lstm", "bc_mode_width", "warm_start", "critic_warmup", "il_regularization")
 """Settings only il and il-td3 use: ddpg, td3 and td3-lstm runs are reused whatever they say."""

@@ -353,6 +353,8 @@ class Trainer:
         return np.clip(action + noise, -1.0, 1.0).astype(np.float32), action
 
     def _train_actor_critic(self, start: float) -> None:
+        from iltd3_nav.sim.env import terminal_observations
+
         run, agent, learner, buffer = self.run, self.agent, self.learner, self.buffer
         logger = Logger(self.out, self.tensorboard)
         bar = tqdm(total=run.episodes, initial=self.counters["episodes"], desc=f"train {agent.algorithm}",
@@ -383,9 +385,7 @@ class Trainer:
                         use_il &= ~chosen
                     next_obs, reward, terminated, truncated, info = env.step(action)
                     done = terminated | truncated
-                    final = next_obs.copy()
-                    if done.any():
-                        final[info["_final_obs"]] = info["final_obs"][info["_final_obs"]]
+                    final = terminal_observations(next_obs, info)
                     buffer.add(obs, action, reward, final, terminated, step)
                     il_steps += use_il
                     self.counters["env_steps"] += run.num_envs

@@ -214,7 +214,7 @@ def test_cli_writes_a_loadable_npz_and_never_overwrites(tmp_path: Path, capsys) 
     np.testing.assert_array_equal(data.episode_ids, np.repeat([0, 1], 40))
     assert data.metadata["observation"] == ObservationSpec().to_dict()
     assert data.metadata["action_limits"] == ActionLimits().to_dict()
-    assert data.metadata["scan_period"] == pytest.approx(0.1)
+    assert data.metadata["sample_period"] == pytest.approx(0.1)
     assert main([str(bags[0]), "-o", str(out)]) == 2
     assert "exists" in capsys.readouterr().err
     shutil.rmtree(bags[1])

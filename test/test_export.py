@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from iltd3_nav.export import ALGORITHMS, FORMAT_VERSION, export_policy, export_random_policy, git_revision
+from iltd3_nav.agents.config import ALGORITHMS
+from iltd3_nav.export import FORMAT_VERSION, export_policy, export_random_policy, git_revision
 from iltd3_nav.models import Actor, Critic, NetworkConfig
 from iltd3_nav.runtime import NavigationPolicy
 

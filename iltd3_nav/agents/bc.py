@@ -117,6 +117,8 @@ def collect_demonstrations(controller, env, steps: int, *, driver: Driver | None
     passed through ``recovery`` when given (the rule the policy will carry: it drives as the policy will).
     ``label`` goes into the progress bar (which round, which world).
     """
+    from iltd3_nav.sim.env import terminal_observations  # gymnasium: not imported by ``iltd3 train --help``
+
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     controller.reset(env)
@@ -137,9 +139,7 @@ def collect_demonstrations(controller, env, steps: int, *, driver: Driver | None
             executed, recovering = recovery(proposal, obs, env.elapsed, executed)
         next_obs, reward, terminated, truncated, info = env.step(executed)
         done = terminated | truncated
-        final = next_obs.copy()
-        if "final_obs" in info:
-            final[info["_final_obs"]] = info["final_obs"][info["_final_obs"]]
+        final = terminal_observations(next_obs, info)
         for key, value in (("obs", obs), ("action", action), ("executed", executed), ("reward", reward),
                            ("next_obs", final), ("terminated", terminated), ("episode_step", episode_step),
                            ("recovering", recovering)):

@@ -9,6 +9,12 @@ from iltd3_nav.models import NetworkConfig
 ALGORITHMS = ("il", "ddpg", "td3", "td3-lstm", "il-td3")
 
 
+def check_algorithm(algorithm: str) -> None:
+    """Raise ValueError for a name that is not one of ``ALGORITHMS``."""
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; expected one of {', '.join(ALGORITHMS)}")
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     """Everything an agent needs; ``algorithm`` switches the TD3 tricks and the history on or off."""
@@ -59,8 +65,7 @@ class AgentConfig:
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"unknown algorithm {self.algorithm!r}; expected one of {', '.join(ALGORITHMS)}")
+        check_algorithm(self.algorithm)
         if self.il_lstm and self.algorithm not in ("il", "il-td3"):
             raise ValueError(f"il_lstm is an option of the IL actor: {self.algorithm} has none")
 
@@ -97,8 +102,7 @@ def network_configs(algorithm: str, *, history: int = 4, hidden: tuple[int, ...]
                     il_lstm: bool = False) -> dict[str, NetworkConfig]:
     """The networks ``algorithm`` trains, by name: ``il_actor`` (BC; feed-forward unless ``il_lstm``), ``actor``
     and ``critic``."""
-    if algorithm not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algorithm!r}; expected one of {', '.join(ALGORITHMS)}")
+    check_algorithm(algorithm)
     feed_forward = NetworkConfig(obs_dim, act_dim, tuple(hidden), 0, 1)
     recurrent = NetworkConfig(obs_dim, act_dim, tuple(hidden), lstm_hidden, history)
     rl = recurrent if algorithm in ("td3-lstm", "il-td3") else feed_forward

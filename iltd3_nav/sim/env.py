@@ -92,6 +92,15 @@ def _interval_max(spec: Interval) -> float:
     return float(max(spec)) if isinstance(spec, tuple | list) else float(spec)
 
 
+def terminal_observations(next_obs: np.ndarray, info: dict) -> np.ndarray:
+    """``next_obs`` with each finished env's terminal observation in place of its next episode's first one (an
+    autoreset env reports it in ``info["final_obs"]``): what a transition's next state must be."""
+    final = next_obs.copy()
+    if "final_obs" in info:
+        final[info["_final_obs"]] = info["final_obs"][info["_final_obs"]]
+    return final
+
+
 class _Loops:
     """Closed waypoint loops of all moving obstacles, padded to one array for vectorised lookup."""
 
@@ -565,7 +574,7 @@ class VecNavEnv:
         for k, i in enumerate(ids):
             parts[i] = ranges[offsets[k]:offsets[k + 1]]
         self._offsets = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
-        self._ranges = np.concatenate(parts) if parts else ranges
+        self._ranges = np.concatenate(parts)
 
     def _observation(self, ids: np.ndarray) -> np.ndarray:
         delayed = self._history[ids, self._latency[ids]]

@@ -118,7 +118,6 @@ class Expert:
         self.max_change = np.array([0.4 * self.limits.v_max, 0.8 * self.limits.w_max]) * (dt / 0.1)
         if not smooth:
             self.max_change = np.array([np.inf, np.inf])
-        self.dt = dt
         self._fields = np.zeros((0, *self.field.shape))
         self._goals = np.zeros((0, 2))
         self._previous = np.zeros((0, 2))

@@ -12,7 +12,7 @@ distances in metres, angles in radians.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,9 +33,6 @@ class RewardConfig:
         """The non-positive w_i of r_obs, per sector in perception's sector order."""
         shape = 1.0 + self.front_bias * np.cos(sector_centers(sectors))
         return -self.obstacle_weight * shape / (1.0 + self.front_bias)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def obstacle_term(closeness_p: np.ndarray, config: RewardConfig) -> np.ndarray:
