@@ -20,9 +20,9 @@ import math
 
 import numpy as np
 
-from iltd3_nav.perception import abstract_scan, sector_centers
+from iltd3_nav.perception import abstract_scan, sector_centers, wrap_angle
 from iltd3_nav.sim.geometry import to_robot_frame
-from iltd3_nav.sim.planning import arc_rollouts, command_fan, within_window
+from iltd3_nav.sim.planning import arc_rollouts, command_fan, window_limits, within_window
 from iltd3_nav.sim.robot import ActionLimits
 
 
@@ -35,7 +35,7 @@ class DWA:
                  progress: float = 0.5, clearance_cap: float = 1.0, brake: float = 0.5, moving_margin: float = 0.15,
                  window: bool = True, recovery: bool = True, dt: float = 0.1) -> None:
         self.limits = limits or ActionLimits()
-        self.commands = command_fan(self.limits.v_max, self.limits.w_max, 6, 11, self.limits.v_min)
+        self.commands = command_fan(self.limits)
         self.times = np.linspace(horizon / rollout_steps, horizon, rollout_steps)
         self.rollouts = arc_rollouts(np.zeros(3), self.commands[:, 0], self.commands[:, 1], self.times)  # (K, T, 3)
         self.margin, self.clearance_cap, self.brake = margin, clearance_cap, brake
@@ -43,8 +43,7 @@ class DWA:
         self.weights = (heading, clearance, velocity, progress)
         # window=False: any command each step (a teacher's label is then a function of what it sees, not of its
         # own previous command, which a policy never observes)
-        self.max_change = (np.array([0.4 * self.limits.v_max, 0.8 * self.limits.w_max]) * (dt / 0.1) if window
-                           else np.array([np.inf, np.inf]))
+        self.max_change = window_limits(self.limits, dt, window)
         self.horizon = horizon
         self.stuck_steps, self.recovery_steps = stuck_steps, recovery_steps
         self.recovery = recovery
@@ -99,8 +98,8 @@ class DWA:
         # heading is judged a short way into the arc, so a slow turn along an obstacle beats standing still
         near = self.rollouts[:, self.heading_step]
         to_goal_near = goal[:, None, :] - near[None, :, :2]
-        alignment = 1.0 - np.abs(np.mod(np.arctan2(to_goal_near[..., 1], to_goal_near[..., 0]) - near[None, :, 2]
-                                        + math.pi, 2 * math.pi) - math.pi) / math.pi
+        alignment = 1.0 - np.abs(wrap_angle(np.arctan2(to_goal_near[..., 1], to_goal_near[..., 0])
+                                            - near[None, :, 2])) / math.pi
         gained = (np.hypot(goal[:, 0], goal[:, 1])[:, None] - np.hypot(to_goal[..., 0], to_goal[..., 1])) / (
             self.limits.v_max * self.horizon)
         h, c, v, p = self.weights

@@ -416,7 +416,7 @@ class VecNavEnv:
         at the same substep, the others cannot touch anything).
         """
         h = self.dt / self.substeps
-        lim = self.robot
+        robot = self.robot
         reached = np.zeros(self.num_envs, dtype=bool)
         collided = np.zeros(self.num_envs, dtype=bool)
         moving = active.copy()
@@ -424,10 +424,10 @@ class VecNavEnv:
         for _ in range(self.substeps):
             self._move_obstacles(h)
             twist = self.twist
-            dv = v - twist[:, 0] if lim.accel_v is None else np.clip(v - twist[:, 0], -lim.accel_v * h,
-                                                                       lim.accel_v * h)
-            dw = w - twist[:, 1] if lim.accel_w is None else np.clip(w - twist[:, 1], -lim.accel_w * h,
-                                                                       lim.accel_w * h)
+            dv = v - twist[:, 0] if robot.accel_v is None else np.clip(v - twist[:, 0], -robot.accel_v * h,
+                                                                         robot.accel_v * h)
+            dw = w - twist[:, 1] if robot.accel_w is None else np.clip(w - twist[:, 1], -robot.accel_w * h,
+                                                                         robot.accel_w * h)
             twist[moving] += np.stack([dv, dw], axis=-1)[moving]
             new_pose = integrate_pose(self.pose, twist[:, 0], twist[:, 1], h)
             new_odom = integrate_pose(self.odom_pose, twist[:, 0] * self._odom_error[:, 0],
@@ -457,9 +457,7 @@ class VecNavEnv:
         p = self.pose[ids, :2] if positions is None else positions
         gap = self.world.static_clearance(p)
         if self.obstacle_radii.size:
-            moving = np.concatenate([self.obstacle_positions[ids], np.broadcast_to(
-                self.obstacle_radii[None, :, None], (len(ids), self.obstacle_radii.size, 1))], axis=-1)
-            gap = np.minimum(gap, point_circle_distance(p, moving).min(axis=-1))
+            gap = np.minimum(gap, point_circle_distance(p, self._moving_discs(ids)).min(axis=-1))
         return gap - self.radius[ids]
 
     def _move_obstacles(self, h: float) -> None:
@@ -541,9 +539,12 @@ class VecNavEnv:
         static = np.broadcast_to(self.world.circles[None], (len(ids), *self.world.circles.shape))
         if not self.obstacle_radii.size:
             return np.ascontiguousarray(static)
+        return np.concatenate([static, self._moving_discs(ids)], axis=1)
+
+    def _moving_discs(self, ids: np.ndarray) -> np.ndarray:
+        """Envs ``ids``' moving discs as circles (len(ids), M, 3): x, y, radius."""
         radii = np.broadcast_to(self.obstacle_radii[None, :, None], (len(ids), self.obstacle_radii.size, 1))
-        moving = np.concatenate([self.obstacle_positions[ids], radii], axis=-1)
-        return np.concatenate([static, moving], axis=1)
+        return np.concatenate([self.obstacle_positions[ids], radii], axis=-1)
 
     def _corrupt(self, dist: np.ndarray, offsets: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """Exact distances -> raw driver ranges: noise, +inf beyond range_max, -inf too close, dropouts."""

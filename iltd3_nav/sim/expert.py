@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from iltd3_nav.sim.geometry import point_segment_distance
-from iltd3_nav.sim.planning import arc_rollouts, command_fan, within_window
+from iltd3_nav.sim.planning import arc_rollouts, command_fan, window_limits, within_window
 from iltd3_nav.sim.robot import ActionLimits
 from iltd3_nav.sim.world import World
 
@@ -109,15 +109,12 @@ class Expert:
         self.limits = limits or ActionLimits()
         self.field = CostField(world, radius, margin=plan_margin)
         self.times = np.linspace(horizon / rollout_steps, horizon, rollout_steps)
-        self.commands = command_fan(self.limits.v_max, self.limits.w_max, 6, 11, self.limits.v_min)
+        self.commands = command_fan(self.limits)
         self.static_margin, self.moving_margin = static_margin, moving_margin
         self.comfort, self.lookahead = comfort, lookahead
-        # per-step command change a careful teleoperator makes: 0.2 m/s and 0.8 rad/s (at dt = 0.1 s);
         # not smooth: any command each step, and no memory of the previous one
         self.smooth = smooth
-        self.max_change = np.array([0.4 * self.limits.v_max, 0.8 * self.limits.w_max]) * (dt / 0.1)
-        if not smooth:
-            self.max_change = np.array([np.inf, np.inf])
+        self.max_change = window_limits(self.limits, dt, smooth)
         self._fields = np.zeros((0, *self.field.shape))
         self._goals = np.zeros((0, 2))
         self._previous = np.zeros((0, 2))

@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 
+from iltd3_nav.perception import wrap_angle
+
 TWO_PI = 2.0 * math.pi
 _EPS = 1e-12
 _SPAN_EPS = 1e-9
@@ -60,11 +62,16 @@ def point_circle_distance(points: np.ndarray, circles: np.ndarray) -> np.ndarray
     return np.linalg.norm(p - circles[..., :2], axis=-1) - circles[..., 2]
 
 
+def polygon_edges(polygon: np.ndarray) -> np.ndarray:
+    """A closed polygon's (N, 2) corners as its N edges (N, 4): x0, y0, x1, y1, the last back to the first."""
+    return np.concatenate([polygon, np.roll(polygon, -1, axis=0)], axis=1)
+
+
 def stack_polygons(polygons: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """All polygons' edges stacked (N, 4) and each polygon's first edge index (for ``points_in_polygons``)."""
     if not polygons:
         return np.zeros((0, 4)), np.zeros(0, dtype=np.int64)
-    edges = np.concatenate([np.concatenate([q, np.roll(q, -1, axis=0)], axis=1) for q in polygons])
+    edges = np.concatenate([polygon_edges(q) for q in polygons])
     return edges, np.cumsum([0] + [len(q) for q in polygons[:-1]])
 
 
@@ -135,7 +142,7 @@ def cast_rays(
         a = segments[seg, :2] - origins[env]  # endpoints relative to the lidar, per (env, segment) item
         b = segments[seg, 2:] - origins[env]
         angle_a, angle_b = np.arctan2(a[:, 1], a[:, 0]), np.arctan2(b[:, 1], b[:, 0])
-        sweep = np.mod(angle_b - angle_a + math.pi, TWO_PI) - math.pi
+        sweep = wrap_angle(angle_b - angle_a)
         first, counts = _spans(np.where(sweep >= 0.0, angle_a, angle_b), np.abs(sweep), yaws[env], beams[env])
         # polar form of the segment's line: a beam at bearing theta inside the span meets it at
         # t = p / cos(theta - phi), p the line's distance from the lidar and phi the bearing of its foot point

@@ -8,13 +8,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from iltd3_nav.sim.robot import integrate_pose
+from iltd3_nav.sim.robot import ActionLimits, integrate_pose
 
 
-def command_fan(v_max: float, w_max: float, v_samples: int, w_samples: int, v_min: float = 0.0) -> np.ndarray:
+def command_fan(limits: ActionLimits, v_samples: int = 6, w_samples: int = 11) -> np.ndarray:
     """Candidate (v, w) commands (K, 2): a v_samples x w_samples grid over [v_min, v_max] x [-w_max, w_max]."""
-    v, w = np.meshgrid(np.linspace(v_min, v_max, v_samples), np.linspace(-w_max, w_max, w_samples), indexing="ij")
+    v, w = np.meshgrid(np.linspace(limits.v_min, limits.v_max, v_samples),
+                       np.linspace(-limits.w_max, limits.w_max, w_samples), indexing="ij")
     return np.stack([v.ravel(), w.ravel()], axis=-1)
+
+
+def window_limits(limits: ActionLimits, dt: float, enabled: bool = True) -> np.ndarray:
+    """The largest command change (v, w) per step of ``dt`` s that ``within_window`` allows: what a careful
+    teleoperator makes, 0.4 v_max and 0.8 w_max per 0.1 s (0.2 m/s and 0.8 rad/s by default); inf when off."""
+    if not enabled:
+        return np.array([np.inf, np.inf])
+    return np.array([0.4 * limits.v_max, 0.8 * limits.w_max]) * (dt / 0.1)
 
 
 def arc_rollouts(pose: np.ndarray, v: np.ndarray, w: np.ndarray, times: np.ndarray) -> np.ndarray:

@@ -11,6 +11,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from iltd3_nav.perception import wrap_angle
+
 
 @dataclass(frozen=True)
 class ActionLimits:
@@ -79,4 +81,4 @@ def integrate_pose(pose: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float) ->
     new_yaw = yaw + dyaw
     dx = np.where(straight, v * dt * np.cos(yaw), v / safe_w * (np.sin(new_yaw) - np.sin(yaw)))
     dy = np.where(straight, v * dt * np.sin(yaw), -v / safe_w * (np.cos(new_yaw) - np.cos(yaw)))
-    return np.stack([x + dx, y + dy, np.mod(new_yaw + np.pi, 2 * np.pi) - np.pi], axis=-1)
+    return np.stack([x + dx, y + dy, wrap_angle(new_yaw)], axis=-1)

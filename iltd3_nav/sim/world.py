@@ -26,6 +26,7 @@ from iltd3_nav.sim.geometry import (
     point_circle_distance,
     point_segment_distance,
     points_in_polygons,
+    polygon_edges,
     stack_polygons,
 )
 
@@ -113,10 +114,6 @@ def _box(cx: float, cy: float, w: float, h: float, yaw_deg: float = 0.0) -> np.n
     return corners @ np.array([[c, s], [-s, c]]) + (cx, cy)
 
 
-def _edges(poly: np.ndarray) -> np.ndarray:
-    return np.concatenate([poly, np.roll(poly, -1, axis=0)], axis=1)
-
-
 def _array(data, width: int, what: str, source: str) -> np.ndarray:
     arr = np.asarray(data if data else np.zeros((0, width)), dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != width:
@@ -135,7 +132,7 @@ def world_from_dict(data: dict, source: str = "<dict>") -> World:
         polygons = [_box(*b) for b in boxes]
         polygons += [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in data.get("polygons") or []]
         segments = np.concatenate(
-            [outer, _array(data.get("walls"), 4, "walls", source)] + [_edges(p) for p in polygons]
+            [outer, _array(data.get("walls"), 4, "walls", source)] + [polygon_edges(p) for p in polygons]
         )
         moving = tuple(
             MovingObstacle(
