@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -180,3 +181,48 @@ def test_ros_arguments_rclpy_cannot_parse_refuse_with_one_line(ros_args, problem
     assert check_cli(["navigator", *ros_args], "navigator", "summary") == 2
     err = capsys.readouterr().err
     assert err.startswith("navigator: cannot start: ") and problem in err and err.count("\n") == 1, err
+
+
+# --- the README's parameter tables against the nodes' PARAMETERS -----------------------------------------
+
+README_TABLES = {"navigator": "### Parameters (`config/navigator.yaml`", "sim": "### The simulator as a ROS 2 robot",
+                 "recorder": "### Recording teleop demonstrations"}
+
+
+def readme_parameter_rows(heading: str) -> dict[str, str]:
+    """{parameter name: default cell} of the parameter table under ``heading`` (topic rows left out)."""
+    text = (REPO / "README.md").read_text()
+    section = text[text.index(heading):]
+    section = section[:section.index("\n### ", 1)]
+    rows = {}
+    for line in section.splitlines():
+        cells = [cell.strip() for cell in line.strip().strip("|").split("|")] if line.startswith("| `") else []
+        names = [name.strip().strip("`") for name in cells[0].split(",")] if cells else []
+        if names and not names[0].startswith("/"):
+            defaults = [d.strip().strip("`") for d in cells[1].split(",")]
+            rows.update(zip(names, defaults if len(defaults) == len(names) else [cells[1]] * len(names),
+                            strict=True))
+    return rows
+
+
+def documented(default: object, cell: str) -> bool:
+    """Whether a README default cell states ``default`` (scalars; anything else is not compared)."""
+    if isinstance(default, bool):
+        return cell.lower() == str(default).lower()
+    if isinstance(default, int | float):
+        return cell == "NaN" if math.isnan(default) else float(cell) == default
+    if isinstance(default, str):
+        return cell in (default, '""') if default == "" else cell == default
+    return True
+
+
+@pytest.mark.parametrize("node", sorted(README_TABLES))
+def test_readme_documents_every_parameter_with_its_default(node: str) -> None:
+    import importlib
+
+    parameters = importlib.import_module(f"iltd3_nav.nodes.{node}").PARAMETERS
+    rows = readme_parameter_rows(README_TABLES[node])
+    rows.pop("use_sim_time", None)  # rclpy's own, documented beside them
+    assert set(rows) == {p.name for p in parameters}
+    wrong = {p.name: (p.default, rows[p.name]) for p in parameters if not documented(p.default, rows[p.name])}
+    assert not wrong, f"README defaults differ from the code: {wrong}"
