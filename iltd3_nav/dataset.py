@@ -664,12 +664,12 @@ def _control_steps(times: np.ndarray, starts: np.ndarray, period: float) -> tupl
     t0 + k * period; the first scan at (or, within the runtime's tolerance, just before) a boundary opens
     it; a step no scan opens holds the previous one (a lidar slower than 1/period). Returns row indices
     (with repeats) and the new episode starts."""
-    from iltd3_nav.runtime import BOUNDARY_TOLERANCE
+    from iltd3_nav.runtime import STEP_BOUNDARY_TOLERANCE
 
     bounds = [*np.flatnonzero(starts).tolist(), len(times)]
     picks, new_starts = [], []
     for first, stop in itertools.pairwise(bounds):
-        steps = np.floor((times[first:stop] - times[first]) / period + BOUNDARY_TOLERANCE).astype(np.int64)
+        steps = np.floor((times[first:stop] - times[first]) / period + STEP_BOUNDARY_TOLERANCE).astype(np.int64)
         openers = np.flatnonzero(np.diff(np.concatenate([[-1], steps])) > 0)
         held = np.searchsorted(steps[openers], np.arange(steps[openers][-1] + 1), side="right") - 1
         picks.append(first + openers[held])

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from iltd3_nav.bagio import COMPRESSIONS
 from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.perception import yaw_from_quaternion
 from iltd3_nav.processes import node_command, stop_processes
@@ -218,7 +219,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--beams", type=int, default=1800, help="lidar beams (360 makes a small bag)")
     parser.add_argument("--speed-up", type=float, default=2.0, help="simulated seconds per wall second")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampled episodes and the sim")
-    parser.add_argument("--compression", choices=["zstd", "none"], default="zstd", help="MCAP chunk compression")
+    parser.add_argument("--compression", choices=tuple(COMPRESSIONS), default="zstd", help="MCAP chunk compression")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")

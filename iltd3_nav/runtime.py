@@ -41,7 +41,7 @@ from iltd3_nav.sim.robot import ActionLimits
 FORMAT_VERSIONS = (2, 3)
 """Exported-model format versions this runtime can run (3 added the optional ``recovery``)."""
 METADATA_FILE = "metadata.json"
-BOUNDARY_TOLERANCE = 0.1
+STEP_BOUNDARY_TOLERANCE = 0.1
 """A scan up to this fraction of a period early still opens the next step (stamps jitter)."""
 
 
@@ -372,7 +372,7 @@ class NavigationPolicy:
             self.reset()
             self._step, self._opened_at = 0, stamp
             return 1
-        return max(0, math.floor((stamp - self._opened_at) / self.period + BOUNDARY_TOLERANCE))
+        return max(0, math.floor((stamp - self._opened_at) / self.period + STEP_BOUNDARY_TOLERANCE))
 
     def decide(self, obs: np.ndarray, stamp: float, held: bool = False) -> np.ndarray:
         """Normalised action in [-1, 1]^2 for a normalised observation (spec.size,) taken at ``stamp`` (s);

@@ -27,7 +27,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from iltd3_nav.perception import AboveMaxMeaning, ZeroMeaning, beam_directions, classify_ranges
+from iltd3_nav.perception import (
+    AboveMaxMeaning,
+    ZeroMeaning,
+    beam_directions,
+    classify_ranges,
+    scan_geometry_problem,
+)
 from iltd3_nav.sim.robot import ActionLimits
 
 if TYPE_CHECKING:
@@ -196,20 +202,13 @@ def inspect_scan(
     at ``range_min``); a scan whose geometry or data the policy cannot use gets ``problem`` set.
     """
     r = np.asarray(ranges).reshape(-1)  # classify_ranges reads it in float32, LaserScan's precision
+    problem = scan_geometry_problem(r.size, angle_min, angle_increment, range_min, range_max, lidar_x_offset)
     last_bearing = angle_min + max(r.size - 1, 0) * angle_increment
-    angles = (angle_min, angle_increment, yaw_offset, last_bearing)
-    if not all(math.isfinite(a) for a in angles) or angle_increment == 0.0:
-        problem = f"bad scan angles (angle_min={angle_min}, angle_increment={angle_increment})"
-    elif not math.isfinite(lidar_x_offset):
-        problem = f"bad lidar_x_offset={lidar_x_offset}"
-    elif not (stop_distance >= 0.0 and stop_half_width >= 0.0):
+    if problem is None and not (math.isfinite(yaw_offset) and math.isfinite(last_bearing)):
+        problem = f"bad scan angles (angle_min={angle_min}, angle_increment={angle_increment}, " \
+                  f"yaw_offset={yaw_offset}: the last bearing is {last_bearing})"
+    if problem is None and not (stop_distance >= 0.0 and stop_half_width >= 0.0):
         problem = f"bad stop corridor (stop_distance={stop_distance}, stop_half_width={stop_half_width})"
-    elif not (range_min >= 0.0 and range_max > range_min):
-        problem = f"bad scan limits (range_min={range_min}, range_max={range_max})"
-    elif r.size == 0:
-        problem = "scan has no beams"
-    else:
-        problem = None
     if problem is not None:
         return ScanReport(0, 0.0, 0.0, False, problem)
 

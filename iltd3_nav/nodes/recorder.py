@@ -17,6 +17,7 @@ stops recording and exits with status 1; what was flushed stays readable.
 from __future__ import annotations
 
 import importlib
+import inspect
 import sys
 import time
 from functools import partial
@@ -24,21 +25,23 @@ from functools import partial
 from rclpy.clock import Clock, ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from iltd3_nav.bagio import BagError, BagWriter, TopicInfo, qos_profile
+from iltd3_nav.bagio import COMPRESSIONS, BagError, BagWriter, TopicInfo, qos_profile
 from iltd3_nav.nodes.common import ConfiguredNode, Param, StartupError, check_cli, read_parameters, run_node
 
 DEFAULT_TOPICS = ["/scan", "/odom", "/cmd_vel", "/goal_pose", "/episode"]
 SUBSCRIPTION_DEPTH = 1000
+WRITER = {name: p.default for name, p in inspect.signature(BagWriter).parameters.items()}
+"""BagWriter's defaults, which the bag parameters below take."""
 PARAMETERS = [
     Param("output", "", "bag directory; empty: rosbag2_YYYY_MM_DD-HH_MM_SS; an existing one is never overwritten"),
     Param("topics", DEFAULT_TOPICS, "topics to record"),
-    Param("compression", "zstd", "per MCAP chunk: zstd | none"),
-    Param("chunk_size", 1024 * 1024, "bytes per MCAP chunk before it is closed"),
-    Param("flush_period", 0.5, "s between forced chunk flushes: the most a SIGKILL can lose"),
-    Param("max_bag_size", 0, "split to a new file after this many bytes (0: never)"),
-    Param("max_bag_duration", 0.0, "split to a new file after this many seconds (0: never)"),
+    Param("compression", WRITER["compression"], "per MCAP chunk: zstd | none"),
+    Param("chunk_size", WRITER["chunk_size"], "bytes per MCAP chunk before it is closed"),
+    Param("flush_period", WRITER["flush_period"], "s between forced chunk flushes: the most a SIGKILL can lose"),
+    Param("max_bag_size", WRITER["max_bag_size"], "split to a new file after this many bytes (0: never)"),
+    Param("max_bag_duration", WRITER["max_bag_duration"], "split to a new file after this many seconds (0: never)"),
 ]
-CHOICES = {"compression": ("zstd", "none")}
+CHOICES = {"compression": tuple(COMPRESSIONS)}
 SUMMARY = """Records teleop demonstrations (/scan, /odom, /cmd_vel, goals, /episode) to a rosbag2 MCAP bag, stamped
 with the node clock (use_sim_time:=true: simulation time from /clock). SIGINT/SIGTERM close a complete, indexed
 bag; a write error stops recording with status 1.
