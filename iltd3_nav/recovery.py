@@ -69,7 +69,9 @@ class RotateRecovery:
         # thresholds in normalised action units, so a call compares instead of converting (the robot's budget
         # for a whole decision is 100 us)
         self._standing_below = float(self.limits.to_normalized(self.config.stand_speed, 0.0)[0])
-        self._v_min = float(self.limits.to_normalized(self.limits.v_min, 0.0)[0])
+        # in place: v = 0, or the slowest v the limits allow when they exclude standing (never reversing)
+        in_place = min(max(0.0, self.limits.v_min), self.limits.v_max)
+        self._turning_v = float(self.limits.to_normalized(in_place, 0.0)[0])
         self._standing_since = np.full(num_envs, np.nan)
         self._recover_until = np.full(num_envs, -np.inf)
         self._turn = np.ones(num_envs)
@@ -105,6 +107,6 @@ class RotateRecovery:
         executed = np.array(proposals if executed is None else executed, dtype=np.float32, copy=True)
         if active.any():
             self._standing_since[active] = np.nan
-            executed[active, 0] = self._v_min
+            executed[active, 0] = self._turning_v
             executed[active, 1] = self._turn[active]  # w = turn * w_max, normalised
         return executed, active

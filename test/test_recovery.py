@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from iltd3_nav.recovery import RecoveryConfig, RotateRecovery
+from iltd3_nav.sim.robot import ActionLimits
 
 STAND = np.array([[-1.0, 0.2]], np.float32)  # v = v_min: standing, whatever the turn
 DRIVE = np.array([[0.0, 0.2]], np.float32)  # v = 0.25 m/s
@@ -30,6 +31,15 @@ def test_standing_for_stuck_time_starts_turning_in_place_towards_the_open_side(s
     # the 10th standing step (t = 0.9 s) starts 15 steps (1.5 s) of turning in place at full rate
     assert active.tolist() == [False] * 9 + [True] * 15 + [False] * 9 + [True] * 7
     assert np.allclose(executed[active], [-1.0, turn]) and np.allclose(executed[~active], STAND)
+
+
+@pytest.mark.parametrize("v_min", [-0.5, 0.0])
+def test_turning_in_place_never_reverses(v_min):
+    """A model that may reverse (v_min < 0) still turns in place: v = 0, not full speed backwards."""
+    limits = ActionLimits(v_min, 0.5, 1.0)
+    standing = limits.to_normalized(0.0, 0.0)[None].astype(np.float32)
+    executed, active = drive(RotateRecovery(1, limits=limits), [standing] * 12, open_on("left"), 0.1)
+    assert active[-1] and limits.to_si(executed[-1]) == pytest.approx((0.0, 1.0))
 
 
 def test_the_rule_keeps_time_not_steps():
