@@ -23,14 +23,14 @@ from iltd3_nav.agents.config import check_algorithm
 from iltd3_nav.models import Actor, Critic, NetworkConfig, StreamingPolicy
 from iltd3_nav.perception import ObservationSpec
 from iltd3_nav.recovery import RecoveryConfig
-from iltd3_nav.sim.robot import ActionLimits
+from iltd3_nav.sim.robot import ActionLimits, RobotConfig
 
 FORMAT_VERSION = 3
 """Written for a policy that carries a rotate-recovery rule (``recovery``), which a format-2 runtime would ignore;
 files without one stay format 2, so older runtimes still load them."""
 METADATA_FILE = "metadata.json"
 YAW_CONVENTION = "REP 103: x forward, y left, yaw counter-clockwise from +x (rad); goal angle in the robot frame"
-CONTROL_PERIOD = 0.1
+CONTROL_PERIOD = RobotConfig().dt
 """Seconds between decisions in training (the simulator's dt); the runtime samples history at this period."""
 
 PROPOSERS = {"il": ("il_actor",), "ddpg": ("actor",), "td3": ("actor",), "td3-lstm": ("actor",),

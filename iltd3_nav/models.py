@@ -20,12 +20,14 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import Tensor, nn
 
+from iltd3_nav.perception import ObservationSpec
+
 
 @dataclass(frozen=True)
 class NetworkConfig:
     """Sizes shared by an algorithm's actors and critics (the paper gives none; these are our choices)."""
 
-    obs_dim: int = 38
+    obs_dim: int = ObservationSpec().size  # 36 sectors + goal distance and angle
     act_dim: int = 2
     hidden: tuple[int, ...] = (128, 128)
     lstm_hidden: int = 0

@@ -27,7 +27,7 @@ from iltd3_nav.agents.bc import Demonstrations, actor_driver, collect_demonstrat
 from iltd3_nav.agents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from iltd3_nav.agents.config import ALGORITHMS, AgentConfig, agent_network_configs, il_network
 from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer, episode_windows
-from iltd3_nav.agents.td3 import ActorCritic
+from iltd3_nav.agents.td3 import ActorCritic, with_exploration_noise
 from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.export import CONTROL_PERIOD
 from iltd3_nav.models import Actor
@@ -349,8 +349,7 @@ class Trainer:
             return action, action
         with torch.no_grad():
             action = self.il_actor(seq, valid).numpy()
-        noise = self.rng.normal(0.0, self.agent.exploration_noise, action.shape)
-        return np.clip(action + noise, -1.0, 1.0).astype(np.float32), action
+        return with_exploration_noise(action, self.agent.exploration_noise, self.rng), action
 
     def _train_actor_critic(self, start: float) -> None:
         from iltd3_nav.sim.env import terminal_observations

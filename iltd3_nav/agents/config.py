@@ -98,7 +98,7 @@ class AgentConfig:
 
 
 def network_configs(algorithm: str, *, history: int = 4, hidden: tuple[int, ...] = (128, 128),
-                    lstm_hidden: int = 64, obs_dim: int = 38, act_dim: int = 2,
+                    lstm_hidden: int = 64, obs_dim: int = NetworkConfig.obs_dim, act_dim: int = 2,
                     il_lstm: bool = False) -> dict[str, NetworkConfig]:
     """The networks ``algorithm`` trains, by name: ``il_actor`` (BC; feed-forward unless ``il_lstm``), ``actor``
     and ``critic``."""

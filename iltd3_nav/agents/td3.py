@@ -35,6 +35,11 @@ def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
             t.lerp_(s, tau)
 
 
+def with_exploration_noise(action: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
+    """``action`` plus Gaussian noise of ``std``, clipped to the action box [-1, 1] (float32, as executed)."""
+    return np.clip(action + rng.normal(0.0, std, action.shape), -1.0, 1.0).astype(np.float32)
+
+
 class ActorCritic:
     """The networks, optimisers and update rule of one of ddpg / td3 / td3-lstm / il-td3."""
 
@@ -84,9 +89,8 @@ class ActorCritic:
         """Executed actions with Gaussian exploration noise (clipped to [-1, 1]), the IL-preferred mask, and the
         proposals before the noise."""
         action, use_il = self.propose(seq, valid)
-        noise = rng.normal(0.0, self.config.exploration_noise, action.shape)
         proposal = action.numpy()
-        return np.clip(proposal + noise, -1.0, 1.0).astype(np.float32), use_il.numpy(), proposal
+        return with_exploration_noise(proposal, self.config.exploration_noise, rng), use_il.numpy(), proposal
 
     # ------------------------------------------------------------------ learning
     @torch.no_grad()
