@@ -19,11 +19,11 @@ import io
 import os
 import struct
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import yaml
 from mcap.data_stream import ReadDataStream
@@ -32,6 +32,9 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
 
 ROS_DISTRO = "jazzy"
 ROSBAG2_VERSION = 9
@@ -90,7 +93,7 @@ class TopicInfo:
 
 
 @lru_cache(maxsize=1)
-def jazzy_store():
+def jazzy_store() -> Typestore:
     """rosbags' type store of the standard ROS 2 Jazzy messages (schemas, hashes, CDR (de)serialisation)."""
     from rosbags.typesys import Stores, get_typestore
 
@@ -212,7 +215,7 @@ class BagWriter:
 
     # -- internals --------------------------------------------------------------------------------
 
-    def _guard(self, function, *args) -> None:
+    def _guard(self, function: Callable[..., object], *args: object) -> None:
         """Run a step that touches the disk; turn an OS error into one BagError and stop the writer."""
         try:
             function(*args)
@@ -347,7 +350,7 @@ class McapContents:
     messages: list[RawMessage] = field(default_factory=list)
     problem: str | None = None
 
-    def add(self, record) -> None:
+    def add(self, record: object) -> None:
         if isinstance(record, Message):
             self.messages.append(RawMessage(record.channel_id, record.log_time, record.data))
         elif isinstance(record, Schema):

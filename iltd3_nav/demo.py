@@ -182,7 +182,7 @@ class Nodes:
         stop_processes(self.procs.values())
 
 
-def _ros_value(value) -> str:
+def _ros_value(value: object) -> str:
     return str(value).lower() if isinstance(value, bool) else str(value)
 
 

@@ -24,8 +24,14 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from rclpy.node import Node
+
+    from iltd3_nav.sim.world import Run, World
 
 from iltd3_nav.bagio import COMPRESSIONS
 from iltd3_nav.cli import HelpFormatter
@@ -60,7 +66,7 @@ class Processes:
         stop_processes([proc for _, proc in reversed(self.procs)], grace)
 
 
-def make_driver(world, runs, limits: ActionLimits, rate: float):
+def make_driver(world: World, runs: list[Run], limits: ActionLimits, rate: float) -> Node:
     """The expert as a ROS node (built here so importing this module needs no rclpy)."""
     from geometry_msgs.msg import TwistStamped
     from nav_msgs.msg import Odometry

@@ -20,6 +20,7 @@ import importlib
 import inspect
 import sys
 import time
+from collections.abc import Callable
 from functools import partial
 
 from rclpy.clock import Clock, ClockType
@@ -77,7 +78,7 @@ def subscription_qos(offered: list[QoSProfile]) -> QoSProfile:
     )
 
 
-def message_class(type_name: str):
+def message_class(type_name: str) -> type | None:
     """``pkg/msg/Type`` -> its Python class; None when that interface package is not installed."""
     package, _, name = type_name.rpartition("/")
     try:
@@ -140,7 +141,8 @@ class Recorder(ConfiguredNode):
         if self.error is None:
             self._guarded(self.writer.flush)
 
-    def _guarded(self, function, *args):
+    def _guarded(self, function: Callable[..., object], *args: object) -> object:
+        """A writer call's result; a write error stops recording instead (logged once, then exit status 1)."""
         try:
             return function(*args)
         except BagError as err:

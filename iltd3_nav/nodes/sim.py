@@ -185,7 +185,7 @@ class SimNode(ConfiguredNode):
             f"simulated, speed-up {get('speed_up'):g}; commands on /cmd_vel ({'TwistStamped' if stamped else 'Twist'})")
 
     @staticmethod
-    def _prepare(p: Param, value):
+    def _prepare(p: Param, value: object) -> object:
         """Node-specific reading before the common type check: dropout codes, and start/goal lists."""
         if p.name == "dropout_value" and isinstance(value, float):  # ROS reads -p dropout_value:=nan as a float
             value = next((code for code, number in DROPOUT_CODES.items()
