@@ -2,14 +2,13 @@
 
     python bench/sim_node_rate.py [--beams 360 1800] [--speed-ups 1 4 10 20] [--seconds 5]
 
-Run it through the ROS environment (``source .venv/bin/activate && export AMENT_PREFIX_PATH=$VIRTUAL_ENV &&
-source install/setup.bash``). For each beam count and requested speed-up it starts the installed ``sim``
-executable (test world, fixed run 0, nobody commanding: the robot stands while the obstacles move) on a private
-ROS_DOMAIN_ID over loopback, listens to /clock for ``--seconds`` of wall time, and prints the achieved speed-up
-(simulated seconds per wall second), control steps per wall second, the node's CPU time per step (utime + stime
-from /proc) and, as the baseline measured in the same run, the steps per second of the bare ``VecNavEnv``
-(one env, same beams, no ROS) - the ceiling the node could reach. Choose the demo's ``--speed-up`` below the
-point where achieved falls behind requested.
+Run it through the ROS environment (``source env.sh``). For each beam count and requested speed-up it starts the
+installed ``sim`` executable (test world, fixed run 0, nobody commanding: the robot stands while the obstacles move)
+on a private ROS_DOMAIN_ID over loopback, listens to /clock for ``--seconds`` of wall time, and prints the achieved
+speed-up (simulated seconds per wall second), control steps per wall second, the node's CPU time per step (utime +
+stime from /proc) and, as the baseline measured in the same run, the steps per second of the bare ``VecNavEnv`` (one
+env, same beams, no ROS) - the ceiling the node could reach. Choose the demo's ``--speed-up`` below the point where
+achieved falls behind requested.
 """
 
 from __future__ import annotations

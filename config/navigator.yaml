@@ -1,5 +1,6 @@
 # Parameters of the iltd3_nav navigator (ros2 run iltd3_nav navigator --ros-args --params-file THIS_FILE).
-# Every parameter the node declares is here with its default; `ros2 run iltd3_nav navigator --help` lists them too.
+# Every parameter the node declares is here with its default (goal_x/goal_y, NaN = unset, as comments);
+# `ros2 run iltd3_nav navigator --help` lists them too.
 # Copy this file for your robot and edit the copy; see the README section "Deploying on a real robot".
 navigator:
   ros__parameters:

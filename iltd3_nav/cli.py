@@ -12,17 +12,17 @@ import sys
 import textwrap
 from importlib import metadata
 
-# name -> (module, function taking argv, one-line help)
-SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
-    "demo": ("iltd3_nav.demo", "main", "closed-loop demo: sim node + navigator drive to goals in the test world"),
-    "train": ("iltd3_nav.training", "main", "train il / ddpg / td3 / td3-lstm / il-td3 in the simulator"),
-    "evaluate": ("iltd3_nav.evaluation", "main", "evaluate a model (or baseline) on the 50 fixed test runs"),
-    "reproduce": ("iltd3_nav.reproduce", "main", "train and evaluate every method; write results/table2.*"),
-    "export": ("iltd3_nav.export", "main", "export a run or checkpoint to one self-describing model file"),
-    "dataset": ("iltd3_nav.dataset", "main", "bags (MCAP, sqlite3, ROS 1) -> training arrays (.npz)"),
-    "demos": ("iltd3_nav.demos", "main", "record expert demonstrations through the sim node and the recorder"),
-    "replay": ("iltd3_nav.replay", "main", "play a bag through the running navigator and record its commands"),
-    "render": ("iltd3_nav.sim.render", "main", "render a world or an episode to PNG/GIF"),
+# name -> (module whose main(argv) runs it, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("iltd3_nav.demo", "closed-loop demo: sim node + navigator drive to goals in the test world"),
+    "train": ("iltd3_nav.training", "train il / ddpg / td3 / td3-lstm / il-td3 in the simulator"),
+    "evaluate": ("iltd3_nav.evaluation", "evaluate a model (or baseline) on the 50 fixed test runs"),
+    "reproduce": ("iltd3_nav.reproduce", "train and evaluate every method; write results/table2.*"),
+    "export": ("iltd3_nav.export", "export a run or checkpoint to one self-describing model file"),
+    "dataset": ("iltd3_nav.dataset", "bags (MCAP, sqlite3, ROS 1) -> training arrays (.npz)"),
+    "demos": ("iltd3_nav.demos", "record expert demonstrations through the sim node and the recorder"),
+    "replay": ("iltd3_nav.replay", "play a bag through the running navigator and record its commands"),
+    "render": ("iltd3_nav.sim.render", "render a world or an episode to PNG/GIF"),
 }
 
 
@@ -67,7 +67,7 @@ def usage() -> str:
     width = max(map(len, SUBCOMMANDS))
     lines = ["usage: iltd3 COMMAND [ARGS...]   (iltd3 COMMAND --help for its flags; iltd3 --version)", "",
              "commands:"]
-    lines += [f"  {name:<{width}}  {help_}" for name, (_, _, help_) in SUBCOMMANDS.items()]
+    lines += [f"  {name:<{width}}  {help_}" for name, (_, help_) in SUBCOMMANDS.items()]
     return "\n".join(lines)
 
 
@@ -83,8 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     if name not in SUBCOMMANDS:
         print(f"iltd3: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
-    module, function, _ = SUBCOMMANDS[name]
-    return int(getattr(importlib.import_module(module), function)(rest) or 0)
+    module, _ = SUBCOMMANDS[name]
+    return int(importlib.import_module(module).main(rest) or 0)
 
 
 if __name__ == "__main__":

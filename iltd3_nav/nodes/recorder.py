@@ -29,6 +29,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from iltd3_nav.bagio import COMPRESSIONS, BagError, BagWriter, TopicInfo, qos_profile
 from iltd3_nav.nodes.common import ConfiguredNode, Param, StartupError, check_cli, read_parameters, run_node
 
+NODE_NAME = "recorder"
 DEFAULT_TOPICS = ["/scan", "/odom", "/cmd_vel", "/goal_pose", "/episode"]
 SUBSCRIPTION_DEPTH = 1000
 WRITER = {name: p.default for name, p in inspect.signature(BagWriter).parameters.items()}
@@ -88,8 +89,10 @@ def message_class(type_name: str) -> type | None:
 
 
 class Recorder(ConfiguredNode):
-    def __init__(self) -> None:
-        super().__init__("recorder")
+    """Subscribes the recorded topics as they appear and writes every message, serialized, to one bag."""
+
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
 
     def _setup(self) -> None:
         get = read_parameters(self, PARAMETERS, CHOICES).__getitem__
@@ -158,9 +161,9 @@ class Recorder(ConfiguredNode):
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
-    if (status := check_cli(argv, "recorder", SUMMARY, PARAMETERS)) is not None:
+    if (status := check_cli(argv, NODE_NAME, SUMMARY, PARAMETERS)) is not None:
         return status
-    return run_node(argv, "recorder", Recorder, keep_going=lambda node: node.error is None,
+    return run_node(argv, NODE_NAME, Recorder, keep_going=lambda node: node.error is None,
                     stop=Recorder.close, status=lambda node: 1 if node.error else 0)
 
 
