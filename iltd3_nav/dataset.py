@@ -688,7 +688,7 @@ def _metadata(sources: list[str], options: ExtractOptions, report: Report, datas
         "sources": sources,
         "observation": options.spec.to_dict(),
         "action_limits": options.limits.to_dict(),
-        "sample_period": float(np.median(periods)) if periods else None,  # the lidar's, or --period
+        "sample_period": options.period if options.period > 0 else float(np.median(periods)) if periods else None,
         "options": options.to_dict(),
         "report": asdict(report),
     }

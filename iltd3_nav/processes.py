@@ -27,7 +27,7 @@ def installed_node(name: str) -> Path:
         raise NotInstalledError("ament_index_python is missing: `make build` and `source env.sh` first") from None
     try:
         path = Path(get_package_prefix("iltd3_nav")) / "lib" / "iltd3_nav" / name
-    except PackageNotFoundError:
+    except (PackageNotFoundError, OSError):  # OSError: AMENT_PREFIX_PATH unset
         raise NotInstalledError("iltd3_nav is not in the ament index: `make build` and `source env.sh` (or "
                                "`source install/setup.bash`) first") from None
     if not path.exists():

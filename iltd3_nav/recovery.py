@@ -69,6 +69,8 @@ class RotateRecovery:
         # thresholds in normalised action units, so a call compares instead of converting (the robot's budget
         # for a whole decision is 100 us)
         self._standing_below = float(self.limits.to_normalized(self.config.stand_speed, 0.0)[0])
+        self._standing_above = (float(self.limits.to_normalized(-self.config.stand_speed, 0.0)[0])
+                                if self.limits.v_min < 0.0 else -np.inf)  # a model that may reverse: |v| counts
         # in place: v = 0, or the slowest v the limits allow when they exclude standing (never reversing)
         in_place = min(max(0.0, self.limits.v_min), self.limits.v_max)
         self._turning_v = float(self.limits.to_normalized(in_place, 0.0)[0])
@@ -92,7 +94,7 @@ class RotateRecovery:
         motion, which counts as standing; default none."""
         c = self.config
         stamp = np.asarray(stamp, dtype=np.float64)
-        standing = proposals[:, 0] < self._standing_below
+        standing = (proposals[:, 0] < self._standing_below) & (proposals[:, 0] > self._standing_above)
         if held is not None:
             standing |= held
         since = self._standing_since

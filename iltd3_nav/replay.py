@@ -4,7 +4,7 @@ Start the navigator first, on the bag's time: ``ros2 run iltd3_nav navigator --r
 The replay publishes /clock (the bag's time), the goal, then each odometry and scan message as recorded
 (the same serialized bytes; ROS 1 bags are converted to CDR). In lockstep (the default) it waits after each
 scan until the navigator has answered it on /cmd_vel (or ``--response-timeout`` passes, or the navigator is
-no longer navigating), so the answers depend on the input and the model only, not on CPU load: two replays
+no longer pursuing a goal), so the answers depend on the input and the model only, not on CPU load: two replays
 of one bag give the same commands. ``--rate`` paces the playback against the wall clock (1: as recorded,
 2: twice as fast, 0: as fast as lockstep allows).
 
@@ -31,10 +31,10 @@ from pathlib import Path
 
 from iltd3_nav.bagio import BagError, BagWriter, TopicInfo, jazzy_store, qos_profile
 from iltd3_nav.cli import HelpFormatter
-from iltd3_nav.safety import State
 
-ACTIVE_STATES = {state.value for state in State if state not in (State.IDLE, State.REACHED)}
-"""Navigator states in which every scan gets an answer on /cmd_vel (zeros while faulted; ``Decision.active``)."""
+ACTIVE_STATES = {"navigating", "blocked", "stale-input", "error"}
+"""Navigator states in which every scan gets an answer on /cmd_vel (zeros while faulted): ``Decision.active``'s,
+written out so that replaying needs no simulator import (a test keeps them equal)."""
 
 
 class ReplayError(RuntimeError):

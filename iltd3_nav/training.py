@@ -31,6 +31,7 @@ from iltd3_nav.agents.td3 import ActorCritic, with_exploration_noise
 from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.export import CONTROL_PERIOD
 from iltd3_nav.models import Actor
+from iltd3_nav.sim.env import terminal_observations
 
 TRAIN_WORLDS = ("train-1", "train-2", "train-3")
 EPISODE_FIELDS = ("episode", "world", "reward", "outcome", "success", "collision", "timeout", "length",
@@ -352,8 +353,6 @@ class Trainer:
         return with_exploration_noise(action, self.agent.exploration_noise, self.rng), action
 
     def _train_actor_critic(self, start: float) -> None:
-        from iltd3_nav.sim.env import terminal_observations
-
         run, agent, learner, buffer = self.run, self.agent, self.learner, self.buffer
         logger = Logger(self.out, self.tensorboard)
         bar = tqdm(total=run.episodes, initial=self.counters["episodes"], desc=f"train {agent.algorithm}",

@@ -206,14 +206,19 @@ def readme_parameter_rows(heading: str) -> dict[str, str]:
 
 
 def documented(default: object, cell: str) -> bool:
-    """Whether a README default cell states ``default`` (scalars; anything else is not compared)."""
+    """Whether a README default cell states ``default``: a scalar, a list as ``[a, b]``, None as "unset"."""
+    cell = cell.strip("`")
+    if default is None:
+        return cell == "unset"
+    if isinstance(default, list):
+        return [item.strip() for item in cell.strip("[]").split(",")] == [str(item) for item in default]
     if isinstance(default, bool):
         return cell.lower() == str(default).lower()
     if isinstance(default, int | float):
         return cell == "NaN" if math.isnan(default) else float(cell) == default
     if isinstance(default, str):
         return cell in (default, '""') if default == "" else cell == default
-    return True
+    raise TypeError(f"no README form for a default of type {type(default).__name__}")
 
 
 @pytest.mark.parametrize("node", sorted(README_TABLES))

@@ -42,6 +42,13 @@ def test_turning_in_place_never_reverses(v_min):
     assert active[-1] and limits.to_si(executed[-1]) == pytest.approx((0.0, 1.0))
 
 
+def test_reversing_is_not_standing():
+    limits = ActionLimits(-0.5, 0.5, 1.0)
+    backwards = limits.to_normalized(-0.5, 0.0)[None].astype(np.float32)
+    executed, active = drive(RotateRecovery(1, limits=limits), [backwards] * 30, open_on("left"), 0.1)
+    assert not active.any() and np.array_equal(executed, np.concatenate([backwards] * 30))
+
+
 def test_the_rule_keeps_time_not_steps():
     at_10hz = drive(RotateRecovery(1), [STAND] * 30, open_on("left"), 0.1)[1]
     at_40hz = drive(RotateRecovery(1), [STAND] * 120, open_on("left"), 0.025)[1]

@@ -117,3 +117,11 @@ def test_inputs_and_hindsight_goal_without_ros(shared_data: Path) -> None:
     assert len(demo.goals) == 6
     with pytest.raises(ReplayError, match="needs LaserScan on /scan and Odometry on /odom"):
         read_inputs(shared_data / "real-bags" / "barc-rplidar" / "intersection.bag", "/scan", "/odom", "/goal_pose")
+
+
+def test_lockstep_waits_in_every_state_in_which_the_navigator_answers() -> None:
+    from iltd3_nav.replay import ACTIVE_STATES
+    from iltd3_nav.safety import Decision, State
+
+    answering = {state.value for state in State if Decision(0.0, 0.0, state, "", None, False).active}
+    assert answering == ACTIVE_STATES

@@ -27,6 +27,7 @@ from iltd3_nav.agents.config import AgentConfig, il_network
 from iltd3_nav.agents.replay import HistoryWindow, ReplayBuffer, episode_windows
 from iltd3_nav.models import Actor, NetworkConfig
 from iltd3_nav.recovery import RotateRecovery
+from iltd3_nav.sim.env import terminal_observations
 
 
 @dataclass
@@ -117,8 +118,6 @@ def collect_demonstrations(controller, env, steps: int, *, driver: Driver | None
     passed through ``recovery`` when given (the rule the policy will carry: it drives as the policy will).
     ``label`` goes into the progress bar (which round, which world).
     """
-    from iltd3_nav.sim.env import terminal_observations  # gymnasium: not imported by ``iltd3 train --help``
-
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     controller.reset(env)
