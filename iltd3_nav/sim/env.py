@@ -338,7 +338,11 @@ class VecNavEnv:
         self.goal[i] = run.goal
 
     def _place_obstacles(self, i: int, t0: float, start: np.ndarray) -> None:
-        """Loop followers at their phase advanced by t0; random walkers at free points >= 1 m from the start."""
+        """Loop followers at their phase advanced by t0; random walkers at free points >= 1 m from the start
+        (the last of 100 candidates if none is). A walker is kept clear of the discs before it in the world's list
+        at their positions of this env's previous episode (all zero at the first): the loop discs are placed only
+        after the walkers. Placing them first changes walker starts in some of the fixed test runs (the expert
+        then reaches 88 % instead of 90 %), so the benchmark keeps this order."""
         for k, obstacle in enumerate(self.world.moving):
             self._direction[i, k] = 1.0
             self._heading[i, k] = self._rng.uniform(-math.pi, math.pi)
