@@ -132,15 +132,13 @@ def tour_leg(leg: int, t0: float, world: World | None = None) -> dict:
     env = VecNavEnv(world or load_world(WORLD), 1, beams=8, autoreset=False)
     env.reset(options={"runs": [Run(start, goal, t0)]})
     patrols = np.array([m.area is None for m in env.world.moving], dtype=bool)
-    step = 0.5
-    waits = np.arange(0.0, 60.0, step)
-    ahead = round(START_LOOKAHEAD / step)
-    times = np.arange(0.0, 60.0 + START_LOOKAHEAD + step / 2, step)
+    step, ahead = 0.5, round(START_LOOKAHEAD / 0.5)
+    times = np.arange(0.0, 60.0 + START_LOOKAHEAD + step / 2, step)  # waits of 0-59.5 s, each with its look-ahead
     tracks = env.predict_obstacles(times)[0][:, patrols]  # (times, patrols, 2): exact for loop followers
     gap = np.hypot(*np.moveaxis(tracks - start[:2], -1, 0)) - env.obstacle_radii[patrols] - env.radius[0]
     apart = np.all(gap > START_CLEARANCE, axis=-1)  # (times,)
-    clear = np.flatnonzero([apart[k:k + ahead + 1].all() for k in range(len(waits))])
-    wait = float(waits[clear[0]]) if clear.size else 0.0
+    clear = np.flatnonzero(np.lib.stride_tricks.sliding_window_view(apart, ahead + 1).all(axis=-1)[:-1])
+    wait = float(times[clear[0]]) if clear.size else 0.0
     return {"start": list(start), "goal": list(goal), "t0": t0 + wait}
 
 

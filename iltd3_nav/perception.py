@@ -139,13 +139,16 @@ def classify_ranges(
 
 
 def scan_geometry_problem(beams: int, angle_min: float, angle_increment: float, range_min: float,
-                          range_max: float, lidar_x_offset: float = 0.0) -> str | None:
-    """Why a LaserScan's geometry (not its data) cannot be used, or None: the checks the perception and the
-    navigator's safety layer share, worded alike for both."""
+                          range_max: float, lidar_x_offset: float = 0.0, yaw_offset: float = 0.0) -> str | None:
+    """Why a LaserScan's geometry (not its data) or the lidar's mounting cannot be used, or None: the checks the
+    perception and the navigator's safety layer share, worded alike for both. Every bearing must be finite (a
+    huge increment overflows the last one; a NaN yaw offset would leave every sector uncovered, an open world)."""
     if beams == 0:
         return "scan has no beams"
-    if not (math.isfinite(angle_min) and math.isfinite(angle_increment)) or angle_increment == 0.0:
-        return f"bad scan angles (angle_min={angle_min}, angle_increment={angle_increment})"
+    last_bearing = angle_min + (beams - 1) * angle_increment + yaw_offset
+    if not (math.isfinite(angle_min) and math.isfinite(angle_increment) and math.isfinite(last_bearing)) \
+            or angle_increment == 0.0:
+        return f"bad scan angles (angle_min={angle_min}, angle_increment={angle_increment}, yaw_offset={yaw_offset})"
     if not (math.isfinite(range_min) and range_min >= 0.0 and range_max > range_min):
         return f"bad scan limits (range_min={range_min}, range_max={range_max})"
     if not math.isfinite(lidar_x_offset):
@@ -154,9 +157,9 @@ def scan_geometry_problem(beams: int, angle_min: float, angle_increment: float, 
 
 
 def _check_geometry(beams: int, angle_min: float, angle_increment: float, range_min: float,
-                    range_max: float, max_range: float, sectors: int, lidar_x_offset: float) -> None:
+                    range_max: float, max_range: float, sectors: int, lidar_x_offset: float, yaw_offset: float) -> None:
     if (problem := scan_geometry_problem(beams, angle_min, angle_increment, range_min, range_max,
-                                         lidar_x_offset)) is not None:
+                                         lidar_x_offset, yaw_offset)) is not None:
         raise ScanError(problem)
     if not (math.isfinite(max_range) and max_range > 0.0):
         raise ScanError(f"bad max_range={max_range}")
@@ -192,7 +195,7 @@ def abstract_scan(
     max_range = float(range_max if max_range is None else max_range)
     range_min, range_max = float(range_min), float(range_max)
     _check_geometry(r.shape[-1] if r.ndim else 0, float(angle_min), float(angle_increment),
-                    range_min, range_max, max_range, sectors, lidar_x_offset)
+                    range_min, range_max, max_range, sectors, float(lidar_x_offset), float(yaw_offset))
     uncovered = max_range if uncovered_value is None else float(uncovered_value)
     invalid = min(range_min, max_range) if invalid_value is None else float(invalid_value)
     distances = classify_ranges(

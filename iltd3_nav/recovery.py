@@ -68,12 +68,11 @@ class RotateRecovery:
         self._side_sign = np.sign(np.sin(sector_centers(self.spec.sectors)))  # +1 left of the heading, -1 right
         # thresholds in normalised action units, so a call compares instead of converting (the robot's budget
         # for a whole decision is 100 us)
-        self._standing_below = float(self.limits.to_normalized(self.config.stand_speed, 0.0)[0])
-        self._standing_above = (float(self.limits.to_normalized(-self.config.stand_speed, 0.0)[0])
-                                if self.limits.v_min < 0.0 else -np.inf)  # a model that may reverse: |v| counts
-        # in place: v = 0, or the slowest v the limits allow when they exclude standing (never reversing)
-        in_place = min(max(0.0, self.limits.v_min), self.limits.v_max)
-        self._turning_v = float(self.limits.to_normalized(in_place, 0.0)[0])
+        # (to_normalized clips to the limits: without reverse the band starts at v_min, and v = 0 turns in place
+        # at the slowest v the limits allow)
+        self._standing_band = tuple(float(a) for a in self.limits.to_normalized(
+            np.array([-self.config.stand_speed, self.config.stand_speed]), 0.0)[:, 0])
+        self._turning_v = float(self.limits.to_normalized(0.0, 0.0)[0])
         self._standing_since = np.full(num_envs, np.nan)
         self._recover_until = np.full(num_envs, -np.inf)
         self._turn = np.ones(num_envs)
@@ -94,7 +93,8 @@ class RotateRecovery:
         motion, which counts as standing; default none."""
         c = self.config
         stamp = np.asarray(stamp, dtype=np.float64)
-        standing = (proposals[:, 0] < self._standing_below) & (proposals[:, 0] > self._standing_above)
+        lowest, below = self._standing_band
+        standing = (proposals[:, 0] >= lowest) & (proposals[:, 0] < below)  # |v| < stand_speed
         if held is not None:
             standing |= held
         since = self._standing_since

@@ -202,11 +202,8 @@ def inspect_scan(
     at ``range_min``); a scan whose geometry or data the policy cannot use gets ``problem`` set.
     """
     r = np.asarray(ranges).reshape(-1)  # classify_ranges reads it in float32, LaserScan's precision
-    problem = scan_geometry_problem(r.size, angle_min, angle_increment, range_min, range_max, lidar_x_offset)
-    last_bearing = angle_min + max(r.size - 1, 0) * angle_increment
-    if problem is None and not (math.isfinite(yaw_offset) and math.isfinite(last_bearing)):
-        problem = f"bad scan angles (angle_min={angle_min}, angle_increment={angle_increment}, " \
-                  f"yaw_offset={yaw_offset}: the last bearing is {last_bearing})"
+    problem = scan_geometry_problem(r.size, angle_min, angle_increment, range_min, range_max, lidar_x_offset,
+                                    yaw_offset)
     if problem is None and not (stop_distance >= 0.0 and stop_half_width >= 0.0):
         problem = f"bad stop corridor (stop_distance={stop_distance}, stop_half_width={stop_half_width})"
     if problem is not None:
