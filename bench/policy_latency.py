@@ -8,8 +8,8 @@ every decision (what the streaming state avoids).
 
 ``--against DIR`` adds a before/after comparison of code, not engines: the model's numpy ``act()`` with this
 checkout's ``iltd3_nav`` and with the one in DIR (another checkout, e.g. ``git worktree add /tmp/base HEAD~3``),
-each in a worker process of its own, in alternating blocks, so both see the same machine load (on a noisy machine
-two separate runs differ by more than most changes do).
+each in a worker process of its own, both pinned to one CPU, in alternating blocks, so both see the same machine
+load (on a noisy machine two separate runs differ by more than most changes do).
 
     python bench/policy_latency.py [--model models/iltd3.pt] [--calls 3000] [--beams 1800] [--against DIR]
 """
@@ -126,13 +126,18 @@ def worker(model: Path, beams: int, lidar_x_offset: float) -> int:
 
 
 def compare_trees(model: Path, against: Path, args: argparse.Namespace) -> None:
-    """The model's act() with this checkout's code and with ``against``'s, alternating blocks across two workers."""
+    """The model's act() with this checkout's code and with ``against``'s, alternating blocks across two workers
+    pinned to one CPU: on two cores each worker would run on its own, with whatever else that core runs (one-run
+    ratios swung 0.8-1.3x unpinned; pinned, three runs agreed to 0.01x)."""
     command = [sys.executable, __file__, "--worker", str(model), "--beams", str(args.beams),
                "--lidar-x-offset", str(args.lidar_x_offset)]
+    cpu = max(os.sched_getaffinity(0))
     trees = {"this checkout": os.environ.get("PYTHONPATH", ""),
              str(against): os.pathsep.join(filter(None, [str(against), os.environ.get("PYTHONPATH", "")]))}
     workers = {name: subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                                      env={**os.environ, "PYTHONPATH": path}) for name, path in trees.items()}
+                                      env={**os.environ, "PYTHONPATH": path},
+                                      preexec_fn=lambda: os.sched_setaffinity(0, {cpu}))
+               for name, path in trees.items()}
 
     def block(name: str, start: int, count: int) -> list[float]:
         workers[name].stdin.write(f"{start} {count}\n")
@@ -152,7 +157,7 @@ def compare_trees(model: Path, against: Path, args: argparse.Namespace) -> None:
             proc.stdin.close()
             proc.wait()
     print(f"act() of {model}, 10 Hz scans, numpy engine, {args.calls} calls per tree in alternating blocks of "
-          f"{BLOCK} (two worker processes), median / p90 / p99 us:")
+          f"{BLOCK} (two worker processes on CPU {cpu}), median / p90 / p99 us:")
     for name, values in us.items():
         print(f"  {name:<36} {stats(np.array(values))}   (iltd3_nav from {packages[name]})")
     this, other = (float(np.median(values)) for values in us.values())

@@ -20,6 +20,7 @@ for bit.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -58,7 +59,13 @@ class RecoveryConfig:
 
 class RotateRecovery:
     """The rule for ``num_envs`` robots at once (the runtime uses one): ``__call__`` takes their proposals and
-    observations at ``stamp`` and returns the actions to execute and where the rule overrode the proposal."""
+    observations at ``stamp`` and returns the actions to execute and where the rule overrode the proposal.
+
+    Each robot's timers are Python floats and a call steps them one robot at a time: the robot runs it once per
+    decision with one env, where numpy's per-call cost on 1-element arrays (~1-2 us a call, ~20 calls) was a
+    sixth of the whole decision, and a Python loop over training's 8-50 envs costs microseconds beside a
+    simulator step. The arithmetic is numpy's float64 (the same IEEE operations); the standing band is rounded
+    to float32 as numpy does when it compares float32 proposals with a Python float."""
 
     def __init__(self, num_envs: int, config: RecoveryConfig | None = None, limits: ActionLimits | None = None,
                  spec: ObservationSpec | None = None) -> None:
@@ -66,23 +73,20 @@ class RotateRecovery:
         self.limits = limits or ActionLimits()
         self.spec = spec or ObservationSpec()
         self._side_sign = np.sign(np.sin(sector_centers(self.spec.sectors)))  # +1 left of the heading, -1 right
-        # thresholds in normalised action units, so a call compares instead of converting (the robot's budget
-        # for a whole decision is 100 us)
-        # (to_normalized clips to the limits: without reverse the band starts at v_min, and v = 0 turns in place
-        # at the slowest v the limits allow)
-        self._standing_band = tuple(float(a) for a in self.limits.to_normalized(
+        # thresholds in normalised action units, so a call compares instead of converting (to_normalized clips
+        # to the limits: without reverse the band starts at v_min, and v = 0 turns in place at the slowest v
+        # the limits allow)
+        self._standing_band = tuple(float(np.float32(a)) for a in self.limits.to_normalized(
             np.array([-self.config.stand_speed, self.config.stand_speed]), 0.0)[:, 0])
         self._turning_v = float(self.limits.to_normalized(0.0, 0.0)[0])
-        self._standing_since = np.full(num_envs, np.nan)
-        self._recover_until = np.full(num_envs, -np.inf)
-        self._turn = np.ones(num_envs)
+        self._standing_since = [math.nan] * num_envs  # NaN: not standing
+        self._recover_until = [-math.inf] * num_envs
+        self._turn = [1.0] * num_envs
 
     def reset(self, envs: np.ndarray | None = None) -> None:
         """Forget the state of ``envs`` (a mask or indices; all when None): a new episode or goal."""
-        envs = slice(None) if envs is None else envs
-        self._standing_since[envs] = np.nan
-        self._recover_until[envs] = -np.inf
-        self._turn[envs] = 1.0
+        for k in np.arange(len(self._turn))[slice(None) if envs is None else envs].tolist():
+            self._standing_since[k], self._recover_until[k], self._turn[k] = math.nan, -math.inf, 1.0
 
     def __call__(self, proposals: np.ndarray, obs: np.ndarray, stamp: np.ndarray | float,
                  executed: np.ndarray | None = None, held: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -91,24 +95,26 @@ class RotateRecovery:
         ``executed``: what would be executed instead of the proposals where the rule does not act (training's
         noisy actions); default the proposals. ``held`` (E,): where a safety layer stopped the last command's
         motion, which counts as standing; default none."""
-        c = self.config
-        stamp = np.asarray(stamp, dtype=np.float64)
+        c, count = self.config, len(proposals)
+        stamps = ([float(stamp)] * count if isinstance(stamp, float | int)  # the robot's call: skip numpy's broadcast
+                  else np.broadcast_to(np.asarray(stamp, np.float64), (count,)).tolist())
+        speeds = proposals[:, 0].tolist()
+        held = [False] * count if held is None else held.tolist()
         lowest, below = self._standing_band
-        standing = (proposals[:, 0] >= lowest) & (proposals[:, 0] < below)  # |v| < stand_speed
-        if held is not None:
-            standing |= held
-        since = self._standing_since
-        self._standing_since = np.where(standing, np.fmin(since, stamp), np.nan)  # fmin: NaN (not standing) -> now
-        start = standing & (stamp >= self._recover_until - TIME_TOLERANCE) & (
-            stamp - self._standing_since >= c.stuck_time - TIME_TOLERANCE)
-        if start.any():
-            ranges = np.minimum(obs[start, :self.spec.sectors] * self.spec.max_range, c.side_range)
-            self._turn[start] = np.sign(ranges @ self._side_sign + 1e-9)
-            self._recover_until[start] = (np.broadcast_to(stamp, start.shape)[start] + c.recovery_time)
-        active = stamp < self._recover_until - TIME_TOLERANCE
         executed = np.array(proposals if executed is None else executed, dtype=np.float32, copy=True)
-        if active.any():
-            self._standing_since[active] = np.nan
-            executed[active, 0] = self._turning_v
-            executed[active, 1] = self._turn[active]  # w = turn * w_max, normalised
+        active = np.zeros(count, dtype=bool)
+        for k, (now, speed, stopped) in enumerate(zip(stamps, speeds, held, strict=True)):
+            if lowest <= speed < below or stopped:  # |v| < stand_speed, or a safety layer held it
+                since = self._standing_since[k]
+                since = self._standing_since[k] = now if math.isnan(since) else min(since, now)
+                if now >= self._recover_until[k] - TIME_TOLERANCE and now - since >= c.stuck_time - TIME_TOLERANCE:
+                    ranges = np.minimum(obs[k, :self.spec.sectors] * self.spec.max_range, c.side_range)
+                    self._turn[k] = float(np.sign(ranges @ self._side_sign + 1e-9))
+                    self._recover_until[k] = now + c.recovery_time
+            else:
+                self._standing_since[k] = math.nan
+            if now < self._recover_until[k] - TIME_TOLERANCE:
+                self._standing_since[k] = math.nan
+                executed[k] = self._turning_v, self._turn[k]  # w = turn * w_max, normalised
+                active[k] = True
         return executed, active

@@ -148,15 +148,19 @@ def _stack(heads: list[list[Layer]]) -> list[Layer]:
                   same[0].relu) for same in zip(*heads, strict=True)]
 
 
+ZERO = np.float32(0.0)
+"""ReLU's floor as a float32 scalar: numpy resolves a Python 0.0 against the array's dtype on every call."""
+
+
 def _apply(z: np.ndarray, relu: bool, layers: list[Layer]) -> np.ndarray:
     """Finish a head whose first layer's pre-activation ``z`` the caller computed (fused with the others)."""
     if relu:
-        np.maximum(z, 0.0, out=z)
+        np.maximum(z, ZERO, out=z)
     for weight, bias, after in layers:
         z = z @ weight
         z += bias
         if after:
-            np.maximum(z, 0.0, out=z)
+            np.maximum(z, ZERO, out=z)
     return z
 
 
@@ -285,7 +289,9 @@ class NumpyStep:
         if self._critic is None:
             return actions[0], state, np.empty(0, np.float32)
         columns, relu, layers = self._critic
-        q = _apply(z[columns] + actions @ self._action_weight, relu, layers)[:, 0]
+        # (2, 1, n) rather than (2, n): numpy runs a stack of vector-matrix products (BLAS gemv), about half
+        # the time of one 2-row matrix product on OpenBLAS's small-matrix path
+        q = _apply((z[columns] + actions @ self._action_weight)[:, None], relu, layers)[:, 0, 0]
         return actions[int(q.argmax())], state, q
 
 
