@@ -73,6 +73,26 @@ def test_reset_forgets_a_robot_and_only_that_one():
     assert active.tolist() == [False, True]
 
 
+def test_a_batch_decides_for_each_robot_as_its_own_rule_would():
+    """Training steps many robots per call, the runtime one: the same proposals, stamps and holds give the same
+    actions, whether batched or one rule per robot."""
+    rng = np.random.default_rng(3)
+    steps, robots = 80, 5
+    proposals = np.where(rng.random((steps, robots, 1)) < 0.8, STAND, DRIVE).astype(np.float32)
+    obs = rng.uniform(0.0, 1.0, (robots, 38)).astype(np.float32)
+    held = rng.random((steps, robots)) < 0.1
+    stamps = np.arange(steps)[:, None] * rng.uniform(0.03, 0.2, robots)  # each robot at its own rate
+    batch, alone = RotateRecovery(robots), [RotateRecovery(1) for _ in range(robots)]
+    acted = 0
+    for k in range(steps):
+        executed, active = batch(proposals[k], obs, stamps[k], held=held[k])
+        acted += int(active.sum())
+        for i, rule in enumerate(alone):
+            one, chosen = rule(proposals[k, i:i + 1], obs[i:i + 1], float(stamps[k, i]), held=held[k, i:i + 1])
+            assert np.array_equal(one[0], executed[i]) and chosen[0] == active[i]
+    assert 0 < acted < steps * robots  # the rule acted, and not throughout
+
+
 def test_config_round_trips_and_refuses_nonsense():
     config = RecoveryConfig(stand_speed=0.02, stuck_time=2.0, recovery_time=1.0, side_range=2.5)
     assert RecoveryConfig.from_dict(config.to_dict()) == config
