@@ -8,7 +8,7 @@ every decision (what the streaming state avoids).
 
 ``--against DIR`` adds a before/after comparison of code, not engines: the model's numpy ``act()`` with this
 checkout's ``iltd3_nav`` and with the one in DIR (another checkout, e.g. ``git worktree add /tmp/base HEAD~3``),
-each in a worker process of its own, both pinned to one CPU, in alternating blocks, so both see the same machine
+each in a worker process of its own, both pinned to one CPU (Linux), in alternating blocks, so both see the same machine
 load (on a noisy machine two separate runs differ by more than most changes do).
 
     python bench/policy_latency.py [--model models/iltd3.pt] [--calls 3000] [--beams 1800] [--against DIR]
@@ -106,10 +106,14 @@ def act_call(policy: NavigationPolicy, ranges: np.ndarray, lidar_x_offset: float
                                 goal=(3.0, 4.0), stamp=i * period, lidar_x_offset=lidar_x_offset)
 
 
-def worker(model: Path, beams: int, lidar_x_offset: float) -> int:
+def worker(model: Path, beams: int, lidar_x_offset: float, cpu: int | None) -> int:
     """``--worker``: time blocks of 10 Hz ``act()`` calls on request (stdin: "start count"; stdout: the
-    microseconds per call), with whichever ``iltd3_nav`` this process imports (its folder is the first line)."""
+    microseconds per call), with whichever ``iltd3_nav`` this process imports (its folder is the first line),
+    on ``cpu`` if given."""
     import iltd3_nav
+
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
 
     torch.set_num_threads(1)
     call = act_call(NavigationPolicy.load(model), test_scans(beams), lidar_x_offset)
@@ -127,17 +131,15 @@ def worker(model: Path, beams: int, lidar_x_offset: float) -> int:
 
 def compare_trees(model: Path, against: Path, args: argparse.Namespace) -> None:
     """The model's act() with this checkout's code and with ``against``'s, alternating blocks across two workers
-    pinned to one CPU: on two cores each worker would run on its own, with whatever else that core runs (one-run
-    ratios swung 0.8-1.3x unpinned; pinned, three runs agreed to 0.01x)."""
+    pinned to one CPU where the OS allows it (Linux): on two cores each worker would run on its own, with whatever
+    else that core runs (one-run ratios swung 0.8-1.3x unpinned; pinned, three runs agreed to 0.01x)."""
+    cpu = max(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
     command = [sys.executable, __file__, "--worker", str(model), "--beams", str(args.beams),
-               "--lidar-x-offset", str(args.lidar_x_offset)]
-    cpu = max(os.sched_getaffinity(0))
+               "--lidar-x-offset", str(args.lidar_x_offset), *(["--cpu", str(cpu)] if cpu is not None else [])]
     trees = {"this checkout": os.environ.get("PYTHONPATH", ""),
              str(against): os.pathsep.join(filter(None, [str(against), os.environ.get("PYTHONPATH", "")]))}
     workers = {name: subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                                      env={**os.environ, "PYTHONPATH": path},
-                                      preexec_fn=lambda: os.sched_setaffinity(0, {cpu}))
-               for name, path in trees.items()}
+                                      env={**os.environ, "PYTHONPATH": path}) for name, path in trees.items()}
 
     def block(name: str, start: int, count: int) -> list[float]:
         workers[name].stdin.write(f"{start} {count}\n")
@@ -157,7 +159,7 @@ def compare_trees(model: Path, against: Path, args: argparse.Namespace) -> None:
             proc.stdin.close()
             proc.wait()
     print(f"act() of {model}, 10 Hz scans, numpy engine, {args.calls} calls per tree in alternating blocks of "
-          f"{BLOCK} (two worker processes on CPU {cpu}), median / p90 / p99 us:")
+          f"{BLOCK} (two worker processes, {'unpinned' if cpu is None else f'on CPU {cpu}'}), median / p90 / p99 us:")
     for name, values in us.items():
         print(f"  {name:<36} {stats(np.array(values))}   (iltd3_nav from {packages[name]})")
     this, other = (float(np.median(values)) for values in us.values())
@@ -178,9 +180,10 @@ def main() -> int:
     parser.add_argument("--against", type=Path,
                         help="another checkout's root: compare act() with its iltd3_nav (of --model, else il-td3)")
     parser.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--cpu", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
-        return worker(args.worker, args.beams, args.lidar_x_offset)
+        return worker(args.worker, args.beams, args.lidar_x_offset, args.cpu)
     if args.against and not (args.against / "iltd3_nav" / "runtime.py").is_file():
         parser.error(f"--against {args.against}: no iltd3_nav/runtime.py there")
     torch.set_num_threads(1)

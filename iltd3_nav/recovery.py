@@ -1,4 +1,4 @@
-"""A rotate-in-place recovery that a policy carries with it (``iltd3 train --recovery``), ROS-free and vectorised.
+"""A rotate-in-place recovery that a policy carries with it (``iltd3 train --recovery``), ROS-free.
 
 Why: the DWA teacher gets out of dead ends (a wall between the robot and its goal) by a rotate recovery driven by
 how long it has stood, state that no single observation shows, so a clone of its labels parks where the teacher
@@ -64,8 +64,9 @@ class RotateRecovery:
     Each robot's timers are Python floats and a call steps them one robot at a time: the robot runs it once per
     decision with one env, where numpy's per-call cost on 1-element arrays (~1-2 us a call, ~20 calls) was a
     sixth of the whole decision, and a Python loop over training's 8-50 envs costs microseconds beside a
-    simulator step. The arithmetic is numpy's float64 (the same IEEE operations); the standing band is rounded
-    to float32 as numpy does when it compares float32 proposals with a Python float."""
+    simulator step. The arithmetic is numpy's float64 (the same IEEE operations), and the standing band is
+    compared in the proposals' precision, as numpy compares an array with a Python float (float32 proposals: a
+    float32-rounded band)."""
 
     def __init__(self, num_envs: int, config: RecoveryConfig | None = None, limits: ActionLimits | None = None,
                  spec: ObservationSpec | None = None) -> None:
@@ -76,8 +77,9 @@ class RotateRecovery:
         # thresholds in normalised action units, so a call compares instead of converting (to_normalized clips
         # to the limits: without reverse the band starts at v_min, and v = 0 turns in place at the slowest v
         # the limits allow)
-        self._standing_band = tuple(float(np.float32(a)) for a in self.limits.to_normalized(
-            np.array([-self.config.stand_speed, self.config.stand_speed]), 0.0)[:, 0])
+        band = self.limits.to_normalized(np.array([-self.config.stand_speed, self.config.stand_speed]), 0.0)[:, 0]
+        self._standing_bands = {np.dtype(dtype): tuple(band.astype(dtype).tolist())
+                                for dtype in (np.float32, np.float64)}
         self._turning_v = float(self.limits.to_normalized(0.0, 0.0)[0])
         self._standing_since = [math.nan] * num_envs  # NaN: not standing
         self._recover_until = [-math.inf] * num_envs
@@ -85,7 +87,7 @@ class RotateRecovery:
 
     def reset(self, envs: np.ndarray | None = None) -> None:
         """Forget the state of ``envs`` (a mask or indices; all when None): a new episode or goal."""
-        for k in np.arange(len(self._turn))[slice(None) if envs is None else envs].tolist():
+        for k in np.arange(len(self._turn))[slice(None) if envs is None else envs].ravel().tolist():
             self._standing_since[k], self._recover_until[k], self._turn[k] = math.nan, -math.inf, 1.0
 
     def __call__(self, proposals: np.ndarray, obs: np.ndarray, stamp: np.ndarray | float,
@@ -96,14 +98,16 @@ class RotateRecovery:
         noisy actions); default the proposals. ``held`` (E,): where a safety layer stopped the last command's
         motion, which counts as standing; default none."""
         c, count = self.config, len(proposals)
+        if count != len(self._turn):
+            raise ValueError(f"{count} proposals for a rule of {len(self._turn)} robots")
         stamps = ([float(stamp)] * count if isinstance(stamp, float | int)  # the robot's call: skip numpy's broadcast
                   else np.broadcast_to(np.asarray(stamp, np.float64), (count,)).tolist())
         speeds = proposals[:, 0].tolist()
-        held = [False] * count if held is None else held.tolist()
-        lowest, below = self._standing_band
+        holds = [False] * count if held is None else np.broadcast_to(held, (count,)).tolist()
+        lowest, below = self._standing_bands.get(proposals.dtype, self._standing_bands[np.dtype(np.float64)])
         executed = np.array(proposals if executed is None else executed, dtype=np.float32, copy=True)
         active = np.zeros(count, dtype=bool)
-        for k, (now, speed, stopped) in enumerate(zip(stamps, speeds, held, strict=True)):
+        for k, (now, speed, stopped) in enumerate(zip(stamps, speeds, holds, strict=True)):
             if lowest <= speed < below or stopped:  # |v| < stand_speed, or a safety layer held it
                 since = self._standing_since[k]
                 since = self._standing_since[k] = now if math.isnan(since) else min(since, now)
@@ -115,6 +119,6 @@ class RotateRecovery:
                 self._standing_since[k] = math.nan
             if now < self._recover_until[k] - TIME_TOLERANCE:
                 self._standing_since[k] = math.nan
-                executed[k] = self._turning_v, self._turn[k]  # w = turn * w_max, normalised
+                executed[k, 0], executed[k, 1] = self._turning_v, self._turn[k]  # w = turn * w_max, normalised
                 active[k] = True
         return executed, active

@@ -289,8 +289,9 @@ class NumpyStep:
         if self._critic is None:
             return actions[0], state, np.empty(0, np.float32)
         columns, relu, layers = self._critic
-        # (2, 1, n) rather than (2, n): numpy runs a stack of vector-matrix products (BLAS gemv), about half
-        # the time of one 2-row matrix product on OpenBLAS's small-matrix path
+        # (P, 1, n) for P proposals rather than (P, n): numpy runs a stack of vector-matrix products (BLAS gemv),
+        # about half the time of one P-row matrix product on OpenBLAS's small-matrix path (and rounds differently
+        # in the last float32 digits)
         q = _apply((z[columns] + actions @ self._action_weight)[:, None], relu, layers)[:, 0, 0]
         return actions[int(q.argmax())], state, q
 

@@ -73,6 +73,17 @@ def test_reset_forgets_a_robot_and_only_that_one():
     assert active.tolist() == [False, True]
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_standing_band_is_strict_in_the_proposals_precision(dtype):
+    """stand_speed itself drives, the next number below it in the proposals' precision stands (numpy compares
+    an array with a Python float in the array's dtype)."""
+    edge = dtype(RotateRecovery(1).limits.to_normalized(RecoveryConfig().stand_speed, 0.0)[0])
+    for v, recovers in ((edge, False), (np.nextafter(edge, dtype(-np.inf)), True)):
+        proposal = np.array([[v, 0.2]], dtype)
+        _, active = drive(RotateRecovery(1), [proposal] * 12, open_on("left"), 0.1)
+        assert active.any() == recovers
+
+
 def test_a_batch_decides_for_each_robot_as_its_own_rule_would():
     """Training steps many robots per call, the runtime one: the same proposals, stamps and holds give the same
     actions, whether batched or one rule per robot."""
