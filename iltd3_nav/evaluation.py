@@ -83,18 +83,27 @@ class EvalResult:
                 "collisions": self.collisions, "timeouts": self.timeouts, "episodes": self.episodes}
 
 
-class PolicyController:
-    """Drives one ``iltd3_nav.runtime.NavigationPolicy`` per env from raw scans and odometry, as a robot would."""
+PROPOSALS = ("il", "td3")
+"""An IL-TD3 model's proposals, in the runtime's order (``NavigationPolicy.last_q``): the IL actor's, the TD3-LSTM
+actor's."""
 
-    def __init__(self, path: str | Path) -> None:
+
+class PolicyController:
+    """Drives one ``iltd3_nav.runtime.NavigationPolicy`` per env from raw scans and odometry, as a robot would.
+    ``proposal`` (one of ``PROPOSALS``): an IL-TD3 model executes only that actor's proposal."""
+
+    def __init__(self, path: str | Path, proposal: str | None = None) -> None:
         from iltd3_nav.runtime import ModelError, NavigationPolicy  # lazy: torch is heavy and optional here
 
         self.path = Path(path)
+        if proposal is not None and proposal not in PROPOSALS:
+            raise EvaluationError(f"unknown proposal {proposal!r}: use one of {', '.join(PROPOSALS)}")
         try:
-            self.policy = NavigationPolicy.load(self.path)
+            self.policy = NavigationPolicy.load(self.path,
+                                                proposal=None if proposal is None else PROPOSALS.index(proposal))
         except ModelError as exc:
             raise EvaluationError(str(exc)) from None
-        self.name = self.path.name
+        self.name = self.path.name if proposal is None else f"{self.path.name} ({proposal} proposal only)"
         self.policies: list = []
 
     def reset(self, env: VecNavEnv) -> None:
@@ -120,9 +129,9 @@ class SupervisedController(PolicyController):
     evaluates the policy alone; this is what the deployed stack does in the same runs."""
 
     def __init__(self, path: str | Path, stop_distance: float = SafetyConfig.stop_distance,
-                 stop_half_width: float = SafetyConfig.stop_half_width) -> None:
-        super().__init__(path)
-        self.name = f"{self.path.name} + safety"
+                 stop_half_width: float = SafetyConfig.stop_half_width, proposal: str | None = None) -> None:
+        super().__init__(path, proposal)
+        self.name = f"{self.name} + safety"
         try:  # refused here, with the navigator's own message, rather than when the first episode starts
             self.config = SafetyConfig(stop_distance=stop_distance, stop_half_width=stop_half_width)
         except ValueError as error:
@@ -182,11 +191,13 @@ its rotate recovery (what it labels with ``--recovery``), and with the policy's 
 
 
 def make_controller(baseline: str | None = None, model: str | Path | None = None, safety: bool = False,
-                    **safety_params: float) -> Controller:
+                    proposal: str | None = None, **safety_params: float) -> Controller:
     """The controller a CLI asked for: an exported model file (``safety``: behind the navigator's safety layer,
-    with ``safety_params`` such as ``stop_distance``), or one of ``BASELINES``."""
+    with ``safety_params`` such as ``stop_distance``; ``proposal``: ``PolicyController``'s), or one of
+    ``BASELINES``."""
     if model is not None:
-        return SupervisedController(model, **safety_params) if safety else PolicyController(model)
+        return (SupervisedController(model, proposal=proposal, **safety_params) if safety
+                else PolicyController(model, proposal))
     if baseline not in BASELINES:
         raise EvaluationError(f"unknown baseline {baseline!r}: use one of {', '.join(BASELINES)}, or --model PATH")
     return BASELINES[baseline]()
@@ -301,6 +312,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--stop-half-width", type=float,
                         help=f"with --safety: the navigator's stop_half_width, m (default "
                              f"{SafetyConfig.stop_half_width})")
+    parser.add_argument("--proposal", choices=PROPOSALS,
+                        help="with an IL-TD3 --model: execute only the IL actor's or the TD3-LSTM actor's proposal "
+                             "instead of the one the critic scores higher (what the selection is worth)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -312,8 +326,10 @@ def main(argv: list[str]) -> int:
                                                      ("stop_half_width", args.stop_half_width)) if value is not None}
     if safety_params and not args.safety:
         parser.error("--stop-distance and --stop-half-width set the safety layer: add --safety")
+    if args.proposal and args.model is None:
+        parser.error("--proposal needs an IL-TD3 --model")
     try:
-        controller = make_controller(args.baseline, args.model, args.safety, **safety_params)
+        controller = make_controller(args.baseline, args.model, args.safety, args.proposal, **safety_params)
         world = load_world(args.world)
         if args.no_moving:
             world = replace(world, moving=())
@@ -332,7 +348,8 @@ def main(argv: list[str]) -> int:
              f"{args.dropout:g} dropped as {args.dropout_value}" if args.dropout else "",
              f"latency {args.latency} steps" if args.latency else "", f"seed {args.seed}" if args.seed else "",
              ", ".join(f"{k} {v:g} m" for k, v in safety_params.items())]
-    print(f"{args.model or args.baseline}{' behind the safety layer' if args.safety else ''} on {args.world}"
+    print(f"{args.model or args.baseline}{f' ({args.proposal} proposal only)' if args.proposal else ''}"
+          f"{' behind the safety layer' if args.safety else ''} on {args.world}"
           f"{' without its moving obstacles' if args.no_moving else ''}"
           f" ({result.episodes} episodes, {', '.join(filter(None, conditions))})")
     print(f"  success rate     {100 * result.success_rate:.1f} %")

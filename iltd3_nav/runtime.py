@@ -185,15 +185,20 @@ class NumpyStep:
     the LSTM summary another, actor heads of one shape run as one batch (``_stack``), and the cell's gates come
     out gate by gate (``_gate_major``). Same semantics as the module: restart slot ``step % H``, advance all H
     slots, decide from slot ``max(0, step - H + 1) % H``, execute the highest-Q proposal with a tie going to the
-    first (``argmax``, like ``torch.argmax``). ``__init__`` refuses a module it does not reproduce.
+    first (``argmax``, like ``torch.argmax``), or always proposal ``proposal`` (an ablation of the selection; Q
+    is computed all the same). ``__init__`` refuses a module it does not reproduce.
     """
 
-    def __init__(self, module: torch.jit.ScriptModule) -> None:
+    def __init__(self, module: torch.jit.ScriptModule, proposal: int | None = None) -> None:
         self.history, self._width = int(module.history), int(module.width)
         heads = [_layers(head) for head in module.heads.children()]
         critic = None if module.critic_head is None else _layers(module.critic_head)
         if critic is None:
             heads = heads[:1]  # without a critic the first proposal is the action; the others are never used
+        if proposal is not None and (critic is None or proposal not in range(len(heads))):
+            raise ValueError(f"proposal {proposal!r}: the model has {len(heads)} proposals and "
+                             f"{'a' if critic else 'no'} critic choosing between them")
+        self.proposal = proposal
         networks = [*heads, *([critic] if critic is not None else [])]
         # Each network's slice of the fused LSTM state (width 0: feed-forward). The module lists every network,
         # the actors dropped above included, so the zips below stop at the networks kept.
@@ -249,7 +254,8 @@ class NumpyStep:
             (action, ours, q), (expected, theirs, expected_q) = self(obs, ours, step), reference(obs, theirs, step)
             best = np.sort(expected_q)[-2:]
             compared = [(ours, theirs), (q, expected_q)]
-            if len(best) < 2 or best[1] - best[0] > ENGINE_TOLERANCE * (1.0 + abs(best[1])):
+            clear = len(best) < 2 or best[1] - best[0] > ENGINE_TOLERANCE * (1.0 + abs(best[1]))
+            if clear and self.proposal is None:  # a fixed proposal is not the module's choice
                 compared.append((action, expected))
             if any(a.shape != b.shape or not np.allclose(a, b, rtol=ENGINE_TOLERANCE, atol=ENGINE_TOLERANCE)
                    for a, b in compared):
@@ -293,7 +299,7 @@ class NumpyStep:
         # about half the time of one P-row matrix product on OpenBLAS's small-matrix path (and rounds differently
         # in the last float32 digits)
         q = _apply((z[columns] + actions @ self._action_weight)[:, None], relu, layers)[:, 0, 0]
-        return actions[int(q.argmax())], state, q
+        return actions[int(q.argmax()) if self.proposal is None else self.proposal], state, q
 
 
 STEPS: dict[str, Callable[[torch.jit.ScriptModule], DecisionStep]] = {"numpy": NumpyStep,
@@ -310,9 +316,9 @@ class NavigationPolicy:
     """
 
     def __init__(self, module: torch.jit.ScriptModule, metadata: dict, path: Path | None = None,
-                 engine: Engine = "numpy") -> None:
+                 engine: Engine = "numpy", proposal: int | None = None) -> None:
         self.engine = engine
-        self._decision: DecisionStep = STEPS[engine](module)
+        self._decision: DecisionStep = STEPS[engine](module) if proposal is None else NumpyStep(module, proposal)
         self.metadata = metadata
         self.path = path
         self.spec = ObservationSpec.from_dict(metadata["observation"])
@@ -330,14 +336,22 @@ class NavigationPolicy:
         self.reset()
 
     @classmethod
-    def load(cls, path: str | Path, engine: Engine = "numpy") -> NavigationPolicy:
-        """Load an exported model; raises ``ModelError`` naming the file and the problem."""
+    def load(cls, path: str | Path, engine: Engine = "numpy", proposal: int | None = None) -> NavigationPolicy:
+        """Load an exported model; raises ``ModelError`` naming the file and the problem. ``proposal``: an
+        IL-TD3 model executes that proposal (0: the IL actor's, 1: the TD3-LSTM actor's, the order of
+        ``last_q``) instead of the critic's choice, to measure what the selection is worth (numpy engine; not for
+        a robot)."""
         if engine not in STEPS:
             raise ValueError(f"unknown engine {engine!r}; expected one of {', '.join(STEPS)}")
+        if proposal is not None and engine != "numpy":
+            raise ValueError("choosing a proposal needs engine='numpy'")
         path = Path(path)
         module, metadata = _read(path)
+        if proposal is not None and metadata["algorithm"] != "il-td3":
+            raise ModelError(f"{path}: a {metadata['algorithm']} model executes its one proposal; choosing a "
+                             "proposal needs an il-td3 model")
         try:
-            policy = cls(module, metadata, path, engine)
+            policy = cls(module, metadata, path, engine, proposal)
             built_for = metadata.get("network", {}).get("obs_dim")
             if built_for is not None and built_for != policy.spec.size:
                 raise ModelError(f"{path}: model does not match its metadata: the network was built for {built_for} "

@@ -199,3 +199,17 @@ def test_cli_safety_says_how_often_the_e_stop_held(room_file, tmp_path, capsys):
     assert "add --safety" in capsys.readouterr().err
     assert evaluation.main(["--model", str(path), "--safety", "--stop-half-width", "-1", "--json"]) == 2
     assert "stop_half_width must be a number >= 0" in capsys.readouterr().err
+
+
+def test_cli_proposal_drives_one_actor_of_an_il_td3_model(room_file, tmp_path, capsys):
+    export = pytest.importorskip("iltd3_nav.export")
+    path = export.export_random_policy(tmp_path / "random.pt")
+    assert evaluation.main(["--model", str(path), "--proposal", "td3", "--safety", "--world", str(room_file),
+                            "--episodes", "1", "--beams", "90", "--no-progress"]) == 0
+    assert "(td3 proposal only) behind the safety layer on" in capsys.readouterr().out
+    td3 = export.export_random_policy(tmp_path / "td3.pt", algorithm="td3")
+    assert evaluation.main(["--model", str(td3), "--proposal", "il", "--json"]) == 2
+    assert "choosing a proposal needs an il-td3 model" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        evaluation.main(["--baseline", "dwa", "--proposal", "il"])
+    assert "--proposal needs an IL-TD3 --model" in capsys.readouterr().err

@@ -291,3 +291,28 @@ def test_a_model_trained_with_the_recovery_rule_carries_it_at_any_scan_rate(tmp_
     older = tmp_path / "v2.pt"
     rewrite_metadata(plain, older, drop=("recovery",))
     assert NavigationPolicy.load(older).recovery is None, "format 2 files have no rule"
+
+
+def test_a_fixed_proposal_executes_that_actor_and_the_critic_still_scores_both(tmp_path):
+    """The ablation behind ``iltd3 evaluate --proposal``: Q is the same, the action is the chosen actor's, and
+    the critic's choice is always one of the two."""
+    path = export_random_policy(tmp_path / "p.pt", seed=5)
+    best, il, td3 = (NavigationPolicy.load(path, proposal=k) for k in (None, 0, 1))
+    differ = 0
+    for t, obs in enumerate(observations(300, seed=6)):
+        actions = [policy.decide(obs, 0.1 * t) for policy in (best, il, td3)]
+        np.testing.assert_array_equal(il.last_q, best.last_q)
+        np.testing.assert_array_equal(td3.last_q, best.last_q)
+        np.testing.assert_array_equal(actions[0], actions[1 + int(np.argmax(best.last_q))])
+        differ += not np.allclose(actions[1], actions[2])
+    assert differ > 250  # two different actors
+
+
+def test_a_fixed_proposal_needs_an_il_td3_model_and_the_numpy_engine(tmp_path):
+    with pytest.raises(ModelError, match="td3 model executes its one proposal"):
+        NavigationPolicy.load(export_random_policy(tmp_path / "td3.pt", algorithm="td3"), proposal=0)
+    path = export_random_policy(tmp_path / "p.pt")
+    with pytest.raises(ModelError, match="proposal 2: the model has 2 proposals"):
+        NavigationPolicy.load(path, proposal=2)
+    with pytest.raises(ValueError, match="engine='numpy'"):
+        NavigationPolicy.load(path, engine="torchscript", proposal=0)
