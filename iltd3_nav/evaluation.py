@@ -84,8 +84,13 @@ class EvalResult:
 
 
 PROPOSALS = ("il", "td3")
-"""An IL-TD3 model's proposals, in the runtime's order (``NavigationPolicy.last_q``): the IL actor's, the TD3-LSTM
-actor's."""
+"""An IL-TD3 model's proposals, in the exported order (``export.PROPOSERS``, ``NavigationPolicy.last_q``): the IL
+actor's, the TD3-LSTM actor's."""
+
+
+def proposal_label(proposal: str | None) -> str:
+    """What a report appends to a model's name when it executes one proposal only."""
+    return "" if proposal is None else f" ({proposal} proposal only)"
 
 
 class PolicyController:
@@ -103,7 +108,7 @@ class PolicyController:
                                                 proposal=None if proposal is None else PROPOSALS.index(proposal))
         except ModelError as exc:
             raise EvaluationError(str(exc)) from None
-        self.name = self.path.name if proposal is None else f"{self.path.name} ({proposal} proposal only)"
+        self.name = self.path.name + proposal_label(proposal)
         self.policies: list = []
 
     def reset(self, env: VecNavEnv) -> None:
@@ -348,7 +353,7 @@ def main(argv: list[str]) -> int:
              f"{args.dropout:g} dropped as {args.dropout_value}" if args.dropout else "",
              f"latency {args.latency} steps" if args.latency else "", f"seed {args.seed}" if args.seed else "",
              ", ".join(f"{k} {v:g} m" for k, v in safety_params.items())]
-    print(f"{args.model or args.baseline}{f' ({args.proposal} proposal only)' if args.proposal else ''}"
+    print(f"{args.model or args.baseline}{proposal_label(args.proposal)}"
           f"{' behind the safety layer' if args.safety else ''} on {args.world}"
           f"{' without its moving obstacles' if args.no_moving else ''}"
           f" ({result.episodes} episodes, {', '.join(filter(None, conditions))})")

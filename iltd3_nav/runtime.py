@@ -176,6 +176,11 @@ def _gate_major(cell: torch.jit.ScriptModule) -> tuple[np.ndarray, np.ndarray, n
     return w_ih.T, np.ascontiguousarray(w_hh.reshape(4, w, w).transpose(0, 2, 1)), bias
 
 
+def _is_index(value: object, count: int) -> bool:
+    """An int (not a bool) in ``range(count)``."""
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < count
+
+
 class NumpyStep:
     """``StreamingPolicy.forward`` in float32 numpy, with the weights read out of the scripted module at load.
 
@@ -195,9 +200,9 @@ class NumpyStep:
         critic = None if module.critic_head is None else _layers(module.critic_head)
         if critic is None:
             heads = heads[:1]  # without a critic the first proposal is the action; the others are never used
-        if proposal is not None and (critic is None or proposal not in range(len(heads))):
-            raise ValueError(f"proposal {proposal!r}: the model has {len(heads)} proposals and "
-                             f"{'a' if critic else 'no'} critic choosing between them")
+        if proposal is not None and (critic is None or not _is_index(proposal, len(heads))):
+            raise ValueError(f"proposal {proposal!r}: not one of the model's proposals chosen by a critic "
+                             f"({'0-' + str(len(heads) - 1) if critic else 'it has no critic'})")
         self.proposal = proposal
         networks = [*heads, *([critic] if critic is not None else [])]
         # Each network's slice of the fused LSTM state (width 0: feed-forward). The module lists every network,
@@ -255,7 +260,8 @@ class NumpyStep:
             best = np.sort(expected_q)[-2:]
             compared = [(ours, theirs), (q, expected_q)]
             clear = len(best) < 2 or best[1] - best[0] > ENGINE_TOLERANCE * (1.0 + abs(best[1]))
-            if clear and self.proposal is None:  # a fixed proposal is not the module's choice
+            # the action is the module's only where the module executes the same proposal
+            if clear and (self.proposal is None or self.proposal == int(np.argmax(expected_q))):
                 compared.append((action, expected))
             if any(a.shape != b.shape or not np.allclose(a, b, rtol=ENGINE_TOLERANCE, atol=ENGINE_TOLERANCE)
                    for a, b in compared):
@@ -317,6 +323,8 @@ class NavigationPolicy:
 
     def __init__(self, module: torch.jit.ScriptModule, metadata: dict, path: Path | None = None,
                  engine: Engine = "numpy", proposal: int | None = None) -> None:
+        if proposal is not None and engine != "numpy":
+            raise ValueError("choosing a proposal needs engine='numpy'")
         self.engine = engine
         self._decision: DecisionStep = STEPS[engine](module) if proposal is None else NumpyStep(module, proposal)
         self.metadata = metadata
@@ -343,13 +351,17 @@ class NavigationPolicy:
         a robot)."""
         if engine not in STEPS:
             raise ValueError(f"unknown engine {engine!r}; expected one of {', '.join(STEPS)}")
-        if proposal is not None and engine != "numpy":
-            raise ValueError("choosing a proposal needs engine='numpy'")
         path = Path(path)
         module, metadata = _read(path)
-        if proposal is not None and metadata["algorithm"] != "il-td3":
-            raise ModelError(f"{path}: a {metadata['algorithm']} model executes its one proposal; choosing a "
-                             "proposal needs an il-td3 model")
+        if proposal is not None:  # the caller's mistakes, told as such rather than as the file's
+            if engine != "numpy":
+                raise ValueError("choosing a proposal needs engine='numpy'")
+            if metadata.get("selection") != "highest Q1":
+                raise ModelError(f"{path}: its {metadata['algorithm']} policy executes its one proposal; choosing "
+                                 "a proposal needs an il-td3 model")
+            if not _is_index(proposal, len(metadata.get("proposer_networks", []))):
+                raise ValueError(f"proposal {proposal!r}: {path} has proposals "
+                                 f"0-{len(metadata.get('proposer_networks', [])) - 1}")
         try:
             policy = cls(module, metadata, path, engine, proposal)
             built_for = metadata.get("network", {}).get("obs_dim")

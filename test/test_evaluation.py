@@ -213,3 +213,6 @@ def test_cli_proposal_drives_one_actor_of_an_il_td3_model(room_file, tmp_path, c
     with pytest.raises(SystemExit):
         evaluation.main(["--baseline", "dwa", "--proposal", "il"])
     assert "--proposal needs an IL-TD3 --model" in capsys.readouterr().err
+    # the names follow the exported order of an IL-TD3 model's proposers
+    assert dict(zip(evaluation.PROPOSALS, export.PROPOSERS["il-td3"], strict=True)) == {"il": "il_actor",
+                                                                                        "td3": "actor"}

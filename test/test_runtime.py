@@ -198,6 +198,11 @@ def test_numpy_step_matches_any_mix_of_proposers(tmp_path):
     mixed = export_policy(tmp_path / "mixed.pt", algorithm="il-td3", actors=actors, critic=Critic(SMALL_FF),
                           network=SMALL)
     assert assert_numpy_step_matches(mixed, steps=1000) == {0, 1, 2, 3}
+    obs = observations(20, seed=12)
+    for k, actor in enumerate(actors):  # a fixed proposal (iltd3 evaluate --proposal) is that actor's action
+        fixed = NavigationPolicy.load(mixed, proposal=k)
+        np.testing.assert_allclose(np.stack([fixed.decide(o, 0.1 * t) for t, o in enumerate(obs)]),
+                                   reference_decisions([actor], None, obs, SMALL.history), atol=1e-5)
     recurrent_il = export_policy(tmp_path / "recurrent-il.pt", algorithm="il-td3", actors=actors[1::2][::-1],
                                  critic=Critic(SMALL), network=SMALL)
     assert assert_numpy_step_matches(recurrent_il, steps=1000) == {0, 1}
@@ -309,10 +314,11 @@ def test_a_fixed_proposal_executes_that_actor_and_the_critic_still_scores_both(t
 
 
 def test_a_fixed_proposal_needs_an_il_td3_model_and_the_numpy_engine(tmp_path):
-    with pytest.raises(ModelError, match="td3 model executes its one proposal"):
+    with pytest.raises(ModelError, match="its td3 policy executes its one proposal"):
         NavigationPolicy.load(export_random_policy(tmp_path / "td3.pt", algorithm="td3"), proposal=0)
     path = export_random_policy(tmp_path / "p.pt")
-    with pytest.raises(ModelError, match="proposal 2: the model has 2 proposals"):
-        NavigationPolicy.load(path, proposal=2)
+    for wrong in (2, -1, True, 1.0):
+        with pytest.raises(ValueError, match=r"has proposals 0-1"):
+            NavigationPolicy.load(path, proposal=wrong)
     with pytest.raises(ValueError, match="engine='numpy'"):
         NavigationPolicy.load(path, engine="torchscript", proposal=0)
