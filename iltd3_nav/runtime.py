@@ -176,11 +176,6 @@ def _gate_major(cell: torch.jit.ScriptModule) -> tuple[np.ndarray, np.ndarray, n
     return w_ih.T, np.ascontiguousarray(w_hh.reshape(4, w, w).transpose(0, 2, 1)), bias
 
 
-def _is_index(value: object, count: int) -> bool:
-    """An int (not a bool) in ``range(count)``."""
-    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < count
-
-
 class NumpyStep:
     """``StreamingPolicy.forward`` in float32 numpy, with the weights read out of the scripted module at load.
 
@@ -200,10 +195,7 @@ class NumpyStep:
         critic = None if module.critic_head is None else _layers(module.critic_head)
         if critic is None:
             heads = heads[:1]  # without a critic the first proposal is the action; the others are never used
-        if proposal is not None and (critic is None or not _is_index(proposal, len(heads))):
-            raise ValueError(f"proposal {proposal!r}: not one of the model's proposals chosen by a critic "
-                             f"({'0-' + str(len(heads) - 1) if critic else 'it has no critic'})")
-        self.proposal = proposal
+        self.proposal = proposal  # checked against the model by ``NavigationPolicy`` (``_check_proposal``)
         networks = [*heads, *([critic] if critic is not None else [])]
         # Each network's slice of the fused LSTM state (width 0: feed-forward). The module lists every network,
         # the actors dropped above included, so the zips below stop at the networks kept.
@@ -313,6 +305,25 @@ STEPS: dict[str, Callable[[torch.jit.ScriptModule], DecisionStep]] = {"numpy": N
 """The decision step of each engine."""
 
 
+class ProposalError(ValueError):
+    """A fixed proposal the caller asked for that the engine or the model's proposals do not allow: the caller's
+    mistake, so ``NavigationPolicy.load`` passes it on rather than blaming the file."""
+
+
+def _check_proposal(proposal: int | None, engine: Engine, metadata: dict, path: Path | None) -> None:
+    """Refuse a fixed ``proposal`` this model cannot execute (``NavigationPolicy``'s ``proposal``)."""
+    if proposal is None:
+        return
+    if engine != "numpy":
+        raise ProposalError("choosing a proposal needs engine='numpy'")
+    if metadata.get("selection") != "highest Q1":
+        raise ModelError(f"{path}: its {metadata['algorithm']} policy executes its one proposal; choosing a "
+                         "proposal needs an il-td3 model")
+    count = len(metadata.get("proposer_networks", []))
+    if isinstance(proposal, bool) or not isinstance(proposal, int) or not 0 <= proposal < count:
+        raise ProposalError(f"proposal {proposal!r}: {path} has proposals 0-{count - 1}")
+
+
 class NavigationPolicy:
     """A loaded policy with its history; one instance per robot (``reset()`` between goals).
 
@@ -323,8 +334,7 @@ class NavigationPolicy:
 
     def __init__(self, module: torch.jit.ScriptModule, metadata: dict, path: Path | None = None,
                  engine: Engine = "numpy", proposal: int | None = None) -> None:
-        if proposal is not None and engine != "numpy":
-            raise ValueError("choosing a proposal needs engine='numpy'")
+        _check_proposal(proposal, engine, metadata, path)
         self.engine = engine
         self._decision: DecisionStep = STEPS[engine](module) if proposal is None else NumpyStep(module, proposal)
         self.metadata = metadata
@@ -353,15 +363,6 @@ class NavigationPolicy:
             raise ValueError(f"unknown engine {engine!r}; expected one of {', '.join(STEPS)}")
         path = Path(path)
         module, metadata = _read(path)
-        if proposal is not None:  # the caller's mistakes, told as such rather than as the file's
-            if engine != "numpy":
-                raise ValueError("choosing a proposal needs engine='numpy'")
-            if metadata.get("selection") != "highest Q1":
-                raise ModelError(f"{path}: its {metadata['algorithm']} policy executes its one proposal; choosing "
-                                 "a proposal needs an il-td3 model")
-            if not _is_index(proposal, len(metadata.get("proposer_networks", []))):
-                raise ValueError(f"proposal {proposal!r}: {path} has proposals "
-                                 f"0-{len(metadata.get('proposer_networks', [])) - 1}")
         try:
             policy = cls(module, metadata, path, engine, proposal)
             built_for = metadata.get("network", {}).get("obs_dim")
@@ -370,7 +371,7 @@ class NavigationPolicy:
                                  f"inputs, the observation it describes has {policy.spec.size} "
                                  f"({policy.spec.sectors} sectors + goal distance and angle)")
             policy.decide(np.zeros(policy.spec.size, dtype=np.float32), 0.0)
-        except ModelError:
+        except (ModelError, ProposalError):
             raise
         except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as error:
             raise ModelError(f"{path}: model does not run with its metadata ({error})") from error
