@@ -13,6 +13,7 @@ from test_export import SMALL, SMALL_FF, il_td3_networks, observations, referenc
 
 from iltd3_nav.export import export_policy, export_random_policy
 from iltd3_nav.models import Actor, Critic, NetworkConfig
+from iltd3_nav.perception import abstract_scan, goal_features, normalize_observation
 from iltd3_nav.runtime import ModelError, NavigationPolicy, NumpyStep, TorchScriptStep
 
 ENGINE_ATOL = 1e-5
@@ -75,6 +76,42 @@ def test_reset_and_a_backward_clock_jump_restart_the_history(policy, networks):
     np.testing.assert_allclose([policy.decide(o, 0.1 * i) for i, o in enumerate(obs)], first, atol=1e-6)
 
 
+@pytest.fixture
+def lstm_policy(tmp_path):
+    """A TD3-LSTM file: its one action always reads the whole window (IL-TD3's may come from its feed-forward
+    actor, which would hide a wrong history)."""
+    torch.manual_seed(11)
+    actor = Actor(SMALL)
+    path = export_policy(tmp_path / "lstm.pt", algorithm="td3-lstm", actors=[actor], critic=None, network=SMALL)
+    return NavigationPolicy.load(path), lambda window: reference_decisions([actor], None, window, SMALL.history)[-1]
+
+
+def test_a_slightly_earlier_stamp_stays_in_the_open_step(lstm_policy):
+    """Up to one period backwards (reordered scans, a clock corrected by a few ms) neither restarts the history
+    nor becomes a history entry: the scan stands in for the open step's freshest one."""
+    policy, expected = lstm_policy
+    obs = observations(5, seed=9)
+    for i in range(3):
+        policy.decide(obs[i], 0.1 * i)  # steps 0, 1, 2 opened by obs 0, 1, 2
+    np.testing.assert_allclose(policy.decide(obs[3], 0.15), expected(obs[[0, 1, 3]]), atol=1e-6)
+    # step 2 closes with its opening scan, not the late one
+    np.testing.assert_allclose(policy.decide(obs[4], 0.3), expected(obs[[0, 1, 2, 4]]), atol=1e-6)
+
+
+def test_a_gap_longer_than_the_history_re_anchors_the_step_grid(lstm_policy):
+    """After more than H missed periods the held scan fills the history and the next step opens at the new scan's
+    stamp, so its period boundaries follow the new scans rather than the old grid."""
+    policy, expected = lstm_policy
+    obs = observations(5, seed=10)
+    policy.decide(obs[0], 0.0)
+    policy.decide(obs[1], 0.1)
+    policy.decide(obs[2], 1.05)  # 9 boundaries later: steps 2-9 hold obs 1, step 10 opens at 1.05
+    held = obs[[0, 1, *[1] * 8]]
+    # inside step 10 (1.05-1.15); the old grid would have opened step 11 at 1.1 with obs 2 closing step 10
+    np.testing.assert_allclose(policy.decide(obs[3], 1.12), expected(np.concatenate([held, obs[3:4]])), atol=1e-6)
+    np.testing.assert_allclose(policy.decide(obs[4], 1.16), expected(np.concatenate([held, obs[[2, 4]]])), atol=1e-6)
+
+
 def test_copies_share_the_model_but_not_the_history_or_the_rule(tmp_path):
     from iltd3_nav.recovery import RecoveryConfig
 
@@ -109,6 +146,25 @@ def test_act_maps_a_raw_scan_to_si_commands_within_limits(tmp_path):
         v, w = policy.act(ranges, -math.pi, 2 * math.pi / 1800, 0.1, 12.0, pose=(0.0, 0.0, 0.3),
                           goal=(2.0, 1.0), stamp=0.1 * t)
         assert 0.0 <= v <= 0.5 and -1.0 <= w <= 1.0
+
+
+def test_act_observes_with_the_models_max_range_and_the_lidar_mounting(tmp_path, monkeypatch):
+    """The observation act() hands the decision is perception's for the model's P_max (5 m) and the mounting it
+    is given. A 3.5 m lidar (TurtleBot's LDS) reports open directions as inf: they must read as the model's free
+    5 m, not as walls at the lidar's 3.5 m; the mounting moves the sectors."""
+    policy = NavigationPolicy.load(export_random_policy(tmp_path / "p.pt"))
+    seen = []
+    decide = policy.decide
+    monkeypatch.setattr(policy, "decide", lambda obs, stamp, held=False: seen.append(obs) or decide(obs, stamp, held))
+    ranges = np.full(360, np.inf, np.float32)
+    ranges[170:190] = 1.0  # a wall ahead
+    scan = (ranges, -math.pi, 2 * math.pi / 360, 0.12, 3.5)
+    policy.act(*scan, pose=(0.0, 0.0, 0.0), goal=(2.0, 1.0), stamp=0.0, yaw_offset=0.4, lidar_x_offset=0.2)
+    sectors = abstract_scan(*scan, max_range=5.0, yaw_offset=0.4, lidar_x_offset=0.2)
+    np.testing.assert_array_equal(seen[0], normalize_observation(sectors, *goal_features(0.0, 0.0, 0.0, 2.0, 1.0),
+                                                                 policy.spec))
+    assert policy.spec.max_range == 5.0 and seen[0][:36].max() == 1.0  # the open side reads 5 m
+    assert not np.array_equal(sectors, abstract_scan(*scan, max_range=5.0))  # the mounting mattered
 
 
 def rewrite_metadata(src, dst, drop=(), **changes):
