@@ -25,9 +25,11 @@ def drive(t: float) -> tuple[float, float, float]:
 
 
 def hand_made_bag(path: Path, *, goal=None, marks=(), commands=((0.0, 0.2, 0.0), (1.0, 0.4, 0.5)),
-                  still=None, seconds=4.0, extra=(), stamp_offset=0.0, gap=None, yaw_offset=0.0) -> Path:
+                  still=None, seconds=4.0, extra=(), stamp_offset=0.0, gap=None, odom_gap=None,
+                  yaw_offset=0.0) -> Path:
     """Odometry at 10 Hz on the grid, scans at 10 Hz half-way between, known commands; stamps are the
-    log times plus ``stamp_offset`` s (a sender clock that is off); nothing recorded in ``gap`` (start, stop) s."""
+    log times plus ``stamp_offset`` s (a sender clock that is off); nothing recorded in ``gap`` (start, stop) s,
+    no odometry in ``odom_gap`` (start, stop) s."""
     off = int(stamp_offset * S)
     messages = []
     for k in range(int(seconds * 10) + 1):
@@ -46,6 +48,8 @@ def hand_made_bag(path: Path, *, goal=None, marks=(), commands=((0.0, 0.2, 0.0),
     messages += list(extra)
     if gap is not None:
         messages = [m for m in messages if not gap[0] * S <= m[2] < gap[1] * S]
+    if odom_gap is not None:
+        messages = [m for m in messages if not (m[0] == "/odom" and odom_gap[0] * S <= m[2] < odom_gap[1] * S)]
     messages.sort(key=lambda m: m[2])
     return write_bag(path, messages)
 
@@ -78,6 +82,30 @@ def test_a_command_timeout_turns_old_commands_into_stops(tmp_path: Path) -> None
     np.testing.assert_allclose(data.commands[since > 0.3], 0.0)
     np.testing.assert_allclose(data.commands[(since <= 0.3) & (data.times < 1.0)], [[0.2, 0.0]] * 3)
     np.testing.assert_allclose(data.commands[(since <= 0.3) & (data.times > 1.0)], [[0.4, 0.5]] * 3)
+
+
+def test_commands_outside_the_action_limits_are_clipped_to_them_in_the_actions(tmp_path: Path) -> None:
+    """Reversing, too fast forward with too fast a right turn, inside, exactly at the limits (0..0.5 m/s, 1 rad/s):
+    the actions are clipped, ``commands`` keeps what was sent, and only the scans outside count as clipped."""
+    commands = ((0.0, -0.2, 0.0), (1.0, 0.8, -2.0), (2.0, 0.3, 0.5), (3.0, 0.5, 1.0))
+    data, report = extract_bag(hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), commands=commands))
+    second = np.floor(data.times).astype(int)
+    np.testing.assert_allclose(data.actions, np.array([[-1.0, 0.0], [1.0, -1.0], [0.2, 0.5], [1.0, 1.0]])[second],
+                               atol=1e-6)
+    np.testing.assert_allclose(data.commands, np.array([c[1:] for c in commands])[second])
+    assert report.clipped_commands == 20  # 0.05 .. 1.95
+    assert "commands clipped to the action limits: 20" in report.summary()
+
+
+def test_a_command_stamped_at_a_scans_time_labels_that_scan(tmp_path: Path) -> None:
+    """The command in effect is the last one at or before the scan: one sent at the very time a scan was taken
+    labels it (a controller that stamps its command with the scan it answers). On receive times both times are
+    the same float."""
+    bag = hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), commands=((0.05, 0.2, 0.0), (1.05, 0.4, 0.5)))
+    data, report = extract_bag(bag, ExtractOptions(clock="log"))
+    assert report.dropped == {"no odometry at scan time": 1}  # the first scan, at 0.05 s, has its command
+    np.testing.assert_allclose(data.times[[0, 9, 10]], [0.05, 0.95, 1.05])
+    np.testing.assert_allclose(data.commands[[0, 9, 10]], [[0.2, 0.0], [0.2, 0.0], [0.4, 0.5]])
 
 
 def test_odometry_yaw_is_interpolated_across_pi(tmp_path: Path) -> None:
@@ -152,6 +180,23 @@ def test_a_time_gap_starts_a_new_episode_and_period_does_not_fill_it(tmp_path: P
     assert extract_bag(gapped, ExtractOptions(max_scan_gap=3.0))[0].num_episodes == 1
 
 
+def test_scans_in_an_odometry_gap_are_dropped_and_split_the_episode(tmp_path: Path) -> None:
+    """Odometry stops for 0.6 s (0.9 .. 1.5 s), longer than ``max_odom_gap`` (0.5 s), while the lidar goes on: a
+    pose interpolated across that long is a guess, so the scans in it go, and the drive before and after are two
+    episodes."""
+    bag = hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), odom_gap=(1.0, 1.5))
+    data, report = extract_bag(bag)
+    assert report.dropped == {"no odometry at scan time": 7}  # 0.95 .. 1.45 and the last scan, after the odometry
+    assert not np.any((data.times > 0.9) & (data.times < 1.5))
+    assert data.num_episodes == 2 and data.times[data.episode_starts][1] == pytest.approx(1.55)
+    np.testing.assert_allclose(data.poses, [drive(t) for t in data.times], atol=1e-9)
+    bridged, report = extract_bag(bag, ExtractOptions(max_odom_gap=0.7))
+    assert len(bridged) == 40 and bridged.num_episodes == 1 and report.dropped == {"no odometry at scan time": 1}
+    np.testing.assert_allclose(bridged.poses, [drive(t) for t in bridged.times], atol=1e-9)  # linear motion
+    exact = hand_made_bag(tmp_path / "exact", goal=(5.0, 0.0), odom_gap=(1.05, 1.5))  # odometry at 1.0 s, 1.5 s
+    assert len(extract_bag(exact)[0]) == 40, "a gap of max_odom_gap (0.5 s, exact in floats here) is bridged"
+
+
 def test_hindsight_goal_is_where_the_drive_ended_and_segments_cut_episodes(tmp_path: Path) -> None:
     bag = hand_made_bag(tmp_path / "bag")
     data, report = extract_bag(bag)
@@ -199,6 +244,15 @@ def test_a_dropped_episode_is_not_counted_again_as_outside_any(tmp_path: Path) -
     assert report.dropped["episodes ending 'collision'"] == 10  # 0.05 .. 0.95
     assert report.dropped["outside any episode"] == 10  # 1.05 .. 1.95
     assert report.scans == len(data) + sum(report.dropped.values())
+
+
+def test_episodes_shorter_than_min_episode_steps_are_dropped(tmp_path: Path) -> None:
+    bag = hand_made_bag(tmp_path / "bag", marks=[(0.0, "start"), (0.3, "end"), (1.0, "start"), (1.4, "end")])
+    data, report = extract_bag(bag, ExtractOptions(min_episode_steps=4))  # episodes of 3 and 4 scans
+    assert data.num_episodes == 1 and len(data) == 4
+    np.testing.assert_allclose(data.times, [1.05, 1.15, 1.25, 1.35])
+    assert report.dropped["episodes shorter than 4 steps"] == 3
+    assert extract_bag(bag, ExtractOptions(min_episode_steps=3))[0].num_episodes == 2
 
 
 def test_stationary_stretches_are_dropped_and_split_the_episode(tmp_path: Path) -> None:
