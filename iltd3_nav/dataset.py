@@ -675,15 +675,15 @@ def extract_bag(path: str | os.PathLike, options: ExtractOptions = ExtractOption
         if options.drop_stationary:
             cut |= np.diff(rows) > 1
         starts[1:] = (episode[rows][1:] != episode[rows][:-1]) | cut
-    ids = np.cumsum(starts) - 1
-    lengths = np.bincount(ids, minlength=int(ids.max()) + 1 if len(ids) else 0)
-    long_enough = lengths[ids] >= options.min_episode_steps
-    report.drop(f"episodes shorter than {options.min_episode_steps} steps", int((~long_enough).sum()))
-    rows, obs, starts = rows[long_enough], obs[long_enough], starts[long_enough]
     if options.period > 0:
         picks, starts = _control_steps(t[rows], starts, options.period)
         report.drop("scans between control steps", len(rows) - len(np.unique(picks)))
         rows, obs = rows[picks], obs[picks]
+    # episode length in the samples written (control steps with --period), so none is shorter than asked
+    ids = np.cumsum(starts) - 1
+    long_enough = np.bincount(ids)[ids] >= options.min_episode_steps if len(ids) else starts
+    report.drop(f"episodes shorter than {options.min_episode_steps} steps", len(np.unique(rows[~long_enough])))
+    rows, obs, starts = rows[long_enough], obs[long_enough], starts[long_enough]
     ids = np.cumsum(starts) - 1
     clipped = ((commands[rows, 0] < options.limits.v_min) | (commands[rows, 0] > options.limits.v_max)
                | (np.abs(commands[rows, 1]) > options.limits.w_max))

@@ -255,6 +255,18 @@ def test_episodes_shorter_than_min_episode_steps_are_dropped(tmp_path: Path) -> 
     assert extract_bag(bag, ExtractOptions(min_episode_steps=3))[0].num_episodes == 2
 
 
+def test_min_episode_steps_counts_the_control_steps_a_period_writes(tmp_path: Path) -> None:
+    """With ``--period`` an episode's length is its control steps, not its scans: 0.05-0.15 s is one 0.2 s step,
+    1.05-1.35 s two; at 0.05 s the 2 scans fill 3 steps (one held), the 4 scans 7."""
+    bag = hand_made_bag(tmp_path / "bag", marks=[(0.0, "start"), (0.2, "end"), (1.0, "start"), (1.4, "end")])
+    data, report = extract_bag(bag, ExtractOptions(period=0.2, min_episode_steps=2))
+    assert data.num_episodes == 1 and np.bincount(data.episode_ids).tolist() == [2]
+    assert report.dropped["episodes shorter than 2 steps"] == 1  # the one scan left of the first episode
+    assert report.scans == len(np.unique(data.times)) + sum(report.dropped.values())
+    data, report = extract_bag(bag, ExtractOptions(period=0.05, min_episode_steps=5))
+    assert np.bincount(data.episode_ids).tolist() == [7] and report.dropped["episodes shorter than 5 steps"] == 2
+
+
 def test_stationary_stretches_are_dropped_and_split_the_episode(tmp_path: Path) -> None:
     commands = ((0.0, 0.25, 0.1), (1.0, 0.0, 0.0), (2.5, 0.25, 0.1))
     bag = hand_made_bag(tmp_path / "bag", commands=commands, still=(1.0, 2.5))
