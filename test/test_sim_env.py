@@ -8,10 +8,10 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import iltd3_nav.sim
-from iltd3_nav.perception import ObservationSpec, abstract_scan, goal_features, normalize_observation
+from iltd3_nav.perception import ObservationSpec, abstract_scan, goal_features, normalize_observation, sector_index
 from iltd3_nav.sim import NavEnv, Randomization, Run, VecNavEnv, training_randomization
 from iltd3_nav.sim.env import MAX_SUBSTEP_MOTION
-from iltd3_nav.sim.robot import integrate_pose
+from iltd3_nav.sim.robot import RobotConfig, integrate_pose
 from iltd3_nav.sim.world import world_from_dict
 
 EMPTY = world_from_dict({"name": "empty", "bounds": [0, 0, 10, 10], "time_limit": 20.0})
@@ -148,6 +148,44 @@ def test_odometry_drift_shows_in_the_odometry_twist_and_pose_alike():
     measured = env.odom_twist[0, 0]
     assert measured != pytest.approx(env.twist[0, 0])  # the drift is on
     assert env.odom_pose[0, 0] - before == pytest.approx(measured * env.robot.dt, rel=1e-6)
+
+
+def test_goal_features_come_from_the_drifting_odometry_not_the_true_pose():
+    """The policy sees what the robot would: goal distance and bearing from its odometry, which drifts away from
+    the true pose (the reward and the outcomes keep the truth)."""
+    env = VecNavEnv(EMPTY, 1, beams=360, randomization=Randomization(odom_drift=0.2), seed=5, autoreset=False)
+    env.reset(options={"runs": [Run((2.0, 5.0, 0.0), (9.0, 5.0))]})
+    for _ in range(30):
+        obs, *_ = env.step_velocities(0.5, 0.3)
+    assert env.outcome[0] == ""
+
+    def observation(pose):  # no latency: the policy sees the latest sectors
+        d, a = goal_features(pose[:, 0], pose[:, 1], pose[:, 2], env.goal[:, 0], env.goal[:, 1])
+        return normalize_observation(env.lidar_ground_truth, d, a, env.spec)
+
+    np.testing.assert_array_equal(obs, observation(env.odom_pose))
+    assert np.all(np.abs(obs[0, -2:] - observation(env.pose)[0, -2:]) > 0.005)  # distance and bearing both drifted
+
+
+def test_beams_closer_than_range_min_read_minus_inf_and_count_as_range_min():
+    """REP 117: a return under range_min is -inf ("too close"), never clamped or dropped; the sectors it falls in
+    then hold range_min, an obstacle as close as the lidar can see."""
+    env = VecNavEnv(EMPTY, 1, beams=360, robot=RobotConfig(radius=0.05), autoreset=False)
+    obs, _ = env.reset(options={"runs": [Run((9.9, 5.0, 0.0), (1.0, 5.0))]})  # lidar 0.1 m from the wall x = 10
+    bearing = env.angle_min + np.arange(360) * env.angle_increment
+    too_close = np.cos(bearing) * env.range_min > 0.1  # the wall nearer than range_min along the beam
+    near = np.unique(sector_index(bearing[too_close], env.spec.sectors))
+    far = np.setdiff1d(np.arange(env.spec.sectors), near)
+    assert too_close.sum() == 67 and near.tolist() == list(range(14, 22))
+    for _ in range(2):  # at the reset and after a step standing still
+        scan = env.scan(0)
+        np.testing.assert_array_equal(np.flatnonzero(np.isneginf(scan)), np.flatnonzero(too_close))
+        assert np.all(scan[~too_close] >= env.range_min)
+        np.testing.assert_allclose(env.lidar_ground_truth[0, near], env.range_min, rtol=1e-6)
+        assert np.all(env.lidar_ground_truth[0, far] > env.range_min + 1e-3)
+        np.testing.assert_allclose(obs[0, near], env.range_min / env.spec.max_range, rtol=1e-6)
+        obs, *_ = env.step_velocities(0.0, 0.0)
+        assert env.outcome[0] == ""
 
 
 def test_a_collision_keeps_the_gap_and_the_disc_of_its_contact():
