@@ -19,7 +19,7 @@ import io
 import os
 import struct
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Container, Iterable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -82,7 +82,7 @@ class TopicInfo:
     """A recorded topic: name, ROS type (``pkg/msg/Type``), offered QoS of its publishers and type hash.
 
     ``schema`` is the ros2msg definition text (with dependencies, rosbag2's ``MSG:`` separators); when
-    None it is generated from rosbags' Jazzy type store, and left empty for types that store lacks.
+    None it is generated (``message_definition``), and left empty for a type no installed package defines.
     """
 
     name: str
@@ -100,13 +100,52 @@ def jazzy_store() -> Typestore:
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-def _schema_and_hash(type_name: str) -> tuple[str, str]:
-    """ros2msg definition and RIHS01 hash of a standard type; empty strings for unknown types."""
+def message_definition(type_name: str, prefixes: Iterable[str] | None = None) -> tuple[str, str]:
+    """ros2msg definition and RIHS01 hash of ``type_name`` (``pkg/msg/Type``): a standard type's from rosbags'
+    Jazzy store, any other's from the ``share/<pkg>/msg/*.msg`` files of the installed packages (``prefixes``,
+    default ``$AMENT_PREFIX_PATH``), where ``ros2 bag record`` finds them too, so Foxglove and rosbags can decode
+    a robot's own messages. Empty strings for a type no package defines: the bag still records its bytes."""
     store = jazzy_store()
     try:
+        if type_name not in store.types:
+            from rosbags.typesys import Stores, get_typestore
+
+            store = get_typestore(Stores.ROS2_JAZZY)  # a fresh one: the shared store stays the standard set
+            paths = os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if prefixes is None else prefixes
+            store.register(_installed_messages(type_name, store.types, [Path(p) for p in paths if p]))
         return store.generate_msgdef(type_name, ros_version=2)[0], store.hash_rihs01(type_name)
-    except Exception:  # rosbags raises several types for unknown names; a custom type just has no schema
+    except Exception:  # rosbags and its .msg parser raise several types; a definition we cannot read is no schema
         return "", ""
+
+
+def _installed_messages(type_name: str, known: Container[str], prefixes: list[Path]) -> dict:
+    """rosbags' parsed ``.msg`` definitions of ``type_name`` and the types it uses that ``known`` lacks."""
+    from rosbags.typesys import get_types_from_msg
+
+    found: dict = {}
+    wanted = [type_name]
+    while wanted:
+        name = wanted.pop()
+        if name in found or name in known:
+            continue
+        package, kind, short = name.split("/")
+        path = next((path for path in (prefix / "share" / package / kind / f"{short}.msg" for prefix in prefixes)
+                     if path.exists()), None)
+        if path is None:
+            raise FileNotFoundError(f"no installed package defines {name}")
+        found.update(get_types_from_msg(path.read_text(), name))
+        wanted += [used for _, field_type in found[name][1] for used in _used_types(field_type)]
+    return found
+
+
+def _used_types(field_type: tuple) -> list[str]:
+    """The message types a parsed field refers to (itself, or its arrays' and sequences' element type)."""
+    from rosbags.typesys.base import Nodetype
+
+    kind, detail = field_type
+    if kind == Nodetype.NAME:
+        return [detail]
+    return _used_types(detail[0]) if kind in (Nodetype.ARRAY, Nodetype.SEQUENCE) else []
 
 
 @dataclass
@@ -178,7 +217,7 @@ class BagWriter:
 
     def add_topic(self, info: TopicInfo) -> int:
         """Register a topic (any time, also mid-recording); returns the id ``write`` takes."""
-        schema, known_hash = (info.schema, "") if info.schema is not None else _schema_and_hash(info.type)
+        schema, known_hash = (info.schema, "") if info.schema is not None else message_definition(info.type)
         topic = _Topic(info, schema, info.type_hash or known_hash)
         self._topics.append(topic)
         self._guard(self._register, topic)

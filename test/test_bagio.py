@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from mcap.reader import make_reader
@@ -63,6 +64,71 @@ def test_round_trip_is_a_jazzy_rosbag2_v9_bag(tmp_path: Path, compression: str) 
         chunks = summary.chunk_indexes
         assert chunks and {c.compression for c in chunks} == {"" if compression == "none" else "zstd"}
         assert [m.data for _, _, m in mcap.iter_messages()] == payloads
+
+
+CUSTOM = {"my_robot_msgs/msg/Reading": "# a robot's own message\nstd_msgs/Header header\nmy_units_msgs/Level level\n"
+                                         "float64[] values\n",
+          "my_units_msgs/msg/Level": "uint8 LOW=0\nuint8 HIGH=1\nuint8 value\n"}
+"""A custom message using a standard one and a custom one of another package."""
+
+
+def install_messages(prefix: Path, definitions: dict[str, str]) -> None:
+    """``.msg`` files where colcon installs them: ``PREFIX/share/<package>/msg/<Type>.msg``."""
+    for name, text in definitions.items():
+        package, kind, short = name.split("/")
+        (prefix / "share" / package / kind).mkdir(parents=True, exist_ok=True)
+        (prefix / "share" / package / kind / f"{short}.msg").write_text(text)
+
+
+def test_a_custom_message_gets_its_installed_definition_so_readers_decode_it(tmp_path: Path, monkeypatch) -> None:
+    from rosbags.typesys import get_types_from_msg
+
+    robot, units = tmp_path / "robot_ws", tmp_path / "units_ws"  # two workspaces, as overlays are
+    install_messages(robot, {"my_robot_msgs/msg/Reading": CUSTOM["my_robot_msgs/msg/Reading"]})
+    install_messages(units, {"my_units_msgs/msg/Level": CUSTOM["my_units_msgs/msg/Level"]})
+    monkeypatch.setenv("AMENT_PREFIX_PATH", os.pathsep.join([str(tmp_path / "missing"), str(robot), str(units)]))
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for name, text in CUSTOM.items():
+        store.register(get_types_from_msg(text, name))
+    types = store.types
+    header = types["std_msgs/msg/Header"](stamp=types["builtin_interfaces/msg/Time"](sec=3, nanosec=5),
+                                          frame_id="base_link")
+    message = types["my_robot_msgs/msg/Reading"](header=header, level=types["my_units_msgs/msg/Level"](value=1),
+                                                 values=np.array([0.5, 2.0]))
+    bag = tmp_path / "bag"
+    with BagWriter(bag) as writer:
+        topic = writer.add_topic(TopicInfo("/reading", "my_robot_msgs/msg/Reading"))
+        writer.add_topic(TopicInfo("/unknown", "nobody_msgs/msg/Thing"))  # no package defines it: no schema
+        writer.write(topic, 1_000_000_000, bytes(store.serialize_cdr(message, "my_robot_msgs/msg/Reading")))
+
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    hashes = {t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
+              for t in info["topics_with_message_count"]}
+    assert hashes == {"/reading": store.hash_rihs01("my_robot_msgs/msg/Reading"), "/unknown": ""}
+    with AnyReader([bag]) as reader:  # decodes with the types the bag's own schemas define
+        (connection, _, data), = reader.messages(connections=[c for c in reader.connections if c.topic == "/reading"])
+        got = reader.deserialize(data, connection.msgtype)
+    assert (got.header.frame_id, got.header.stamp.sec, got.level.value) == ("base_link", 3, 1)
+    np.testing.assert_array_equal(got.values, [0.5, 2.0])
+    schemas = {s.name: s.data.decode() for s in read_mcap(bag / "bag_0.mcap").schemas.values()}
+    assert schemas["nobody_msgs/msg/Thing"] == "" and "MSG: my_units_msgs/Level" in schemas["my_robot_msgs/msg/Reading"]
+
+
+def test_installed_message_files_give_the_standard_definitions_and_hashes() -> None:
+    """The .msg files the ROS install carries, parsed for a custom type, give what rosbags' Jazzy store holds:
+    the same text and RIHS01 hash the recorder writes for standard types (LaserScan, with Header and Time)."""
+    from rosbags.typesys.store import Typestore
+
+    from iltd3_nav.bagio import _installed_messages
+
+    prefixes = [Path(p) for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    parsed = _installed_messages("sensor_msgs/msg/LaserScan", (), prefixes)
+    assert sorted(parsed) == ["builtin_interfaces/msg/Time", "sensor_msgs/msg/LaserScan", "std_msgs/msg/Header"]
+    store = Typestore()
+    store.register(parsed)
+    assert store.hash_rihs01("sensor_msgs/msg/LaserScan") == STORE.hash_rihs01("sensor_msgs/msg/LaserScan")
+    assert store.generate_msgdef("sensor_msgs/msg/LaserScan", ros_version=2) == \
+        STORE.generate_msgdef("sensor_msgs/msg/LaserScan", ros_version=2)
 
 
 def test_split_by_size_and_duration(tmp_path: Path) -> None:
