@@ -681,7 +681,7 @@ def extract_bag(path: str | os.PathLike, options: ExtractOptions = ExtractOption
         rows, obs = rows[picks], obs[picks]
     # episode length in the samples written (control steps with --period), so none is shorter than asked
     ids = np.cumsum(starts) - 1
-    long_enough = np.bincount(ids)[ids] >= options.min_episode_steps if len(ids) else starts
+    long_enough = np.bincount(ids)[ids] >= options.min_episode_steps
     report.drop(f"episodes shorter than {options.min_episode_steps} steps", len(np.unique(rows[~long_enough])))
     rows, obs, starts = rows[long_enough], obs[long_enough], starts[long_enough]
     ids = np.cumsum(starts) - 1
