@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from iltd3_nav.bagio import BagError, BagWriter, TopicInfo, qos_profile, read_mcap
+from iltd3_nav.bagio import BagError, BagWriter, TopicInfo, message_definition, qos_profile, read_mcap
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -129,6 +129,12 @@ def test_installed_message_files_give_the_standard_definitions_and_hashes() -> N
     assert store.hash_rihs01("sensor_msgs/msg/LaserScan") == STORE.hash_rihs01("sensor_msgs/msg/LaserScan")
     assert store.generate_msgdef("sensor_msgs/msg/LaserScan", ros_version=2) == \
         STORE.generate_msgdef("sensor_msgs/msg/LaserScan", ros_version=2)
+    # nav_msgs/Goals is newer than rosbags' Jazzy store: its hash against the one rosidl generated at build time
+    generated = next((p / "share/nav_msgs/msg/Goals.json" for p in prefixes
+                      if (p / "share/nav_msgs/msg/Goals.json").exists()), None)
+    if generated is not None:
+        hashes = {h["type_name"]: h["hash_string"] for h in json.loads(generated.read_text())["type_hashes"]}
+        assert message_definition("nav_msgs/msg/Goals")[1] == hashes["nav_msgs/msg/Goals"]
 
 
 def test_split_by_size_and_duration(tmp_path: Path) -> None:
