@@ -2,7 +2,8 @@
 
 The file is ``torch.jit.save`` of a scripted ``StreamingPolicy`` with ``metadata.json`` inside it (format version,
 algorithm, observation spec, history H, control period, action limits, yaw convention, training worlds, git
-revision, network sizes, and for an exported run the settings it was trained with).
+revision, network sizes, and for an exported run the settings it was trained with), and ``numpy_step.npz``: the
+runtime's numpy decision step fused from the module and checked against it, so the robot runs it without torch.
 ``iltd3_nav.runtime.NavigationPolicy`` reads it back. For IL-TD3 the file holds both actors (IL first, TD3-LSTM
 second) and the critic Q1 that picks between them.
 """
@@ -10,6 +11,7 @@ second) and the critic Q1 that picks between them.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import subprocess
 import sys
@@ -23,12 +25,20 @@ from iltd3_nav.agents.config import check_algorithm
 from iltd3_nav.models import Actor, Critic, NetworkConfig, StreamingPolicy
 from iltd3_nav.perception import ObservationSpec
 from iltd3_nav.recovery import RecoveryConfig
+from iltd3_nav.runtime import (
+    METADATA_FILE,
+    NUMPY_STEP_FILE,
+    ModelError,
+    is_exported_model,
+    load_module,
+    numpy_step_file,
+    read_metadata,
+)
 from iltd3_nav.sim.robot import ActionLimits, RobotConfig
 
 FORMAT_VERSION = 3
 """Written for a policy that carries a rotate-recovery rule (``recovery``), which a format-2 runtime would ignore;
 files without one stay format 2, so older runtimes still load them."""
-METADATA_FILE = "metadata.json"
 YAW_CONVENTION = "REP 103: x forward, y left, yaw counter-clockwise from +x (rad); goal angle in the robot frame"
 CONTROL_PERIOD = RobotConfig().dt
 """Seconds between decisions in training (the simulator's dt); the runtime samples history at this period."""
@@ -110,12 +120,32 @@ def export_policy(
         "exported_at": datetime.now(UTC).isoformat(timespec="seconds"),
         **(extra or {}),
     }
+    return save_model(scripted, metadata, path)
+
+
+def save_model(module: torch.jit.ScriptModule, metadata: dict, path: str | Path) -> Path:
+    """Write the scripted module with its metadata and the numpy decision step fused from it; a module that step
+    cannot run (a head with other layers than models.mlp's) is written without it: it runs with the torchscript
+    engine only."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    extra = {METADATA_FILE: json.dumps(metadata, indent=2)}
+    with contextlib.suppress(ValueError):
+        extra[NUMPY_STEP_FILE] = numpy_step_file(module)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        torch.jit.save(scripted, str(path), _extra_files={METADATA_FILE: json.dumps(metadata, indent=2)})
+        torch.jit.save(module, str(path), _extra_files=extra)
     return path
+
+
+def export_model_file(source: str | Path, out: str | Path) -> Path:
+    """An exported model written again by this version (same module and metadata; files exported before the
+    numpy step was stored gain it, so a robot runs them without torch)."""
+    source = Path(source)
+    try:
+        return save_model(load_module(source), read_metadata(source), out)
+    except ModelError as error:
+        raise ValueError(str(error)) from error
 
 
 def export_random_policy(path: str | Path, *, algorithm: str = "il-td3", history: int = 4, seed: int = 0,
@@ -166,12 +196,16 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(
         prog="iltd3 export",
         description="Export a training run (its latest checkpoint) or a checkpoint file to one self-describing "
-                    "TorchScript model the navigator loads (iltd3_nav.runtime) without any training code.")
-    parser.add_argument("source", help="run folder written by `iltd3 train --out` or a checkpoint .pt file")
+                    "TorchScript model the navigator loads (iltd3_nav.runtime) without any training code or torch. "
+                    "Given an exported model, it writes it again in this version's layout (same weights and "
+                    "metadata).")
+    parser.add_argument("source", help="run folder written by `iltd3 train --out`, a checkpoint .pt file, or an "
+                                       "exported model")
     parser.add_argument("-o", "--output", required=True, help="model file to write, e.g. models/iltd3.pt")
     args = parser.parse_args(argv)
     try:
-        path = export_checkpoint(args.source, args.output)
+        export = export_model_file if is_exported_model(args.source) else export_checkpoint
+        path = export(args.source, args.output)
     except (FileNotFoundError, ValueError, KeyError) as error:
         print(f"iltd3 export: {error}", file=sys.stderr)
         return 1

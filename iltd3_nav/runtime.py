@@ -7,26 +7,27 @@ decides from the freshest scan: between boundaries it stands in for the open ste
 committed). A lidar slower than 1/T holds its last scan across the boundaries it skipped. A stamp that jumps
 back by more than one period (a replayed bag, a reset sim clock) restarts the history.
 
-The decision step runs in numpy (``NumpyStep``, weights read out of the module at load): the TorchScript module
-stays the file format and the reference (``engine="torchscript"``), but its interpreter costs about 5 us per op,
-about 100 us per IL-TD3 decision, which is the whole ``act`` budget.
+The decision step runs in numpy (``NumpyStep``): the TorchScript module stays the file format and the reference
+(``engine="torchscript"``), but its interpreter costs about 5 us per op, about 100 us per IL-TD3 decision, which
+is the whole ``act`` budget. The exporter stores the numpy step's fused weights in the file (``NUMPY_STEP_FILE``),
+so running a model needs numpy alone: torch only for the reference engine and for files exported before that.
 """
 
 from __future__ import annotations
 
 import copy
+import io
 import itertools
 import json
 import math
 import warnings
 import zipfile
 import zlib
-from collections.abc import Callable
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Literal, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Literal, NamedTuple, Protocol
 
 import numpy as np
-import torch
 
 from iltd3_nav.perception import (
     AboveMaxMeaning,
@@ -39,9 +40,16 @@ from iltd3_nav.perception import (
 from iltd3_nav.recovery import RecoveryConfig, RotateRecovery
 from iltd3_nav.sim.robot import ActionLimits
 
+if TYPE_CHECKING:
+    import torch
+
 FORMAT_VERSIONS = (2, 3)
 """Exported-model format versions this runtime can run (3 added the optional ``recovery``)."""
 METADATA_FILE = "metadata.json"
+NUMPY_STEP_FILE = "numpy_step.npz"
+"""The numpy decision step's fused arrays and layout (``fuse``), beside the metadata; older runtimes ignore it."""
+NUMPY_STEP_LAYOUT = 1
+"""Version of that layout; a file with another one is fused from its module at load (which needs torch)."""
 STEP_BOUNDARY_TOLERANCE = 0.1
 """A scan up to this fraction of a period early still opens the next step (stamps jitter)."""
 
@@ -53,7 +61,29 @@ class ModelError(ValueError):
 EXPORT_HINT = "`iltd3 export RUN_OR_CHECKPOINT -o model.pt` writes the file the navigator and evaluate load"
 
 
-def _read(path: Path) -> tuple[torch.jit.ScriptModule, dict]:
+class ModelFile(NamedTuple):
+    """What ``_read`` takes out of a model file without torch."""
+
+    metadata: dict
+    numpy_step: tuple[dict[str, np.ndarray], dict] | None  # ``fuse``'s arrays and layout, if stored in this layout
+
+
+def _members(archive: zipfile.ZipFile) -> dict[str, str]:
+    """The archive's extra files (``torch.jit.save``'s ``_extra_files``: ``ROOT/extra/NAME``) by name."""
+    return {parts[2]: name for name in archive.namelist()
+            if len(parts := name.split("/")) == 3 and parts[1] == "extra"}
+
+
+def is_exported_model(path: str | Path) -> bool:
+    """Whether ``path`` is a file ``iltd3 export`` wrote (a TorchScript archive with the metadata in it)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return METADATA_FILE in _members(archive) and any(n.endswith("/constants.pkl") for n in archive.namelist())
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+def _read(path: Path) -> ModelFile:
     if path.is_dir():
         hint = " (a training run: export it first)" if (path / "checkpoint.pt").is_file() else ""
         raise ModelError(f"{path}: is a folder, not a model file{hint}; {EXPORT_HINT}")
@@ -66,24 +96,19 @@ def _read(path: Path) -> tuple[torch.jit.ScriptModule, dict]:
             names = archive.namelist()          # constants (code) only in the latter
             # torch does not check the members' CRCs, so a flipped bit in the weights would load and drive (~1 ms)
             damaged = archive.testzip()
+            extra = {name: archive.read(member) for name, member in _members(archive).items()
+                     if name in (METADATA_FILE, NUMPY_STEP_FILE)}
     except (zipfile.BadZipFile, NotImplementedError, zlib.error, EOFError, OSError) as error:
         raise ModelError(f"{path}: corrupt model file ({type(error).__name__}: {error})") from error
     if damaged is not None:
         raise ModelError(f"{path}: corrupt model file (checksum mismatch in {damaged}); copy or export it again")
     if any(n.endswith("/data.pkl") for n in names) and not any(n.endswith("/constants.pkl") for n in names):
         raise ModelError(f"{path}: a torch.save file (a training checkpoint?), not an exported model; {EXPORT_HINT}")
-    extra = {METADATA_FILE: ""}
-    try:
-        with warnings.catch_warnings():  # torch 2.13 flags TorchScript as deprecated; it is still the format
-            warnings.simplefilter("ignore", DeprecationWarning)
-            module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
-    except (RuntimeError, ValueError, zipfile.BadZipFile) as error:
-        raise ModelError(f"{path}: corrupt or unreadable TorchScript archive ({error})") from error
-    if not extra[METADATA_FILE]:
+    if not extra.get(METADATA_FILE):
         raise ModelError(f"{path}: has no {METADATA_FILE}; not a model written by `iltd3 export`")
     try:
         metadata = json.loads(extra[METADATA_FILE])
-    except json.JSONDecodeError as error:
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise ModelError(f"{path}: {METADATA_FILE} is not valid JSON ({error})") from error
     version = metadata.get("format_version") if isinstance(metadata, dict) else None
     if version not in FORMAT_VERSIONS:
@@ -92,7 +117,48 @@ def _read(path: Path) -> tuple[torch.jit.ScriptModule, dict]:
     for key in ("observation", "history", "control_period", "action_limits", "algorithm"):
         if key not in metadata:
             raise ModelError(f"{path}: metadata lacks {key!r}")
-    return module, metadata
+    return ModelFile(metadata, None if NUMPY_STEP_FILE not in extra else _numpy_step(extra[NUMPY_STEP_FILE], path))
+
+
+def read_metadata(path: str | Path) -> dict:
+    """An exported model's metadata, checked as ``NavigationPolicy.load`` checks it (``ModelError`` if unusable)."""
+    return _read(Path(path)).metadata
+
+
+def _numpy_step(data: bytes, path: Path) -> tuple[dict[str, np.ndarray], dict] | None:
+    """The stored numpy step's arrays and layout; None for a layout this runtime does not know."""
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as stored:
+            arrays = {name: stored[name] for name in stored.files}
+        layout = json.loads(str(arrays.pop("layout")))
+    except (ValueError, OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as error:
+        raise ModelError(f"{path}: its {NUMPY_STEP_FILE} is unreadable ({error})") from error
+    return (arrays, layout) if isinstance(layout, dict) and layout.get("version") == NUMPY_STEP_LAYOUT else None
+
+
+def load_module(path: Path, needed_for: str = "this file (exported without a numpy decision step)"
+                ) -> torch.jit.ScriptModule:
+    """The file's TorchScript module: the reference engine, and the source of a numpy step the file lacks."""
+    try:
+        import torch
+    except ImportError as error:
+        raise ModelError(f"{path}: {needed_for} needs torch, which is not installed; install torch, or re-export "
+                         f"the file where it is (`iltd3 export {path} -o NEW.pt` stores the numpy step)") from error
+    try:
+        with warnings.catch_warnings():  # torch 2.13 flags TorchScript as deprecated; it is still the format
+            warnings.simplefilter("ignore", DeprecationWarning)
+            return torch.jit.load(str(path), map_location="cpu")
+    except (RuntimeError, ValueError, zipfile.BadZipFile) as error:
+        raise ModelError(f"{path}: corrupt or unreadable TorchScript archive ({error})") from error
+
+
+def numpy_step_file(module: torch.jit.ScriptModule) -> bytes:
+    """``NUMPY_STEP_FILE``'s content for an exported module, checked against the module (the exporter's side)."""
+    arrays, layout = fuse(module)
+    NumpyStep(arrays, layout).check(TorchScriptStep(module))
+    buffer = io.BytesIO()
+    np.savez(buffer, layout=np.array(json.dumps(layout)), **arrays)
+    return buffer.getvalue()
 
 
 Engine = Literal["numpy", "torchscript"]
@@ -103,6 +169,8 @@ far above float32 rounding (~1e-6 relative), far below what a different computat
 
 class DecisionStep(Protocol):
     """``StreamingPolicy.forward`` on numpy arrays: (obs, state, step) -> (action, advanced state, Q values)."""
+
+    history: int
 
     def initial_state(self) -> np.ndarray: ...
 
@@ -115,11 +183,14 @@ class TorchScriptStep:
 
     def __init__(self, module: torch.jit.ScriptModule) -> None:
         self._module = module
+        self.history = int(module.history)
 
     def initial_state(self) -> np.ndarray:
         return self._module.initial_state().numpy()
 
     def __call__(self, obs: np.ndarray, state: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        import torch
+
         with torch.inference_mode():
             action, state, q = self._module(torch.from_numpy(obs), torch.from_numpy(state), step)
         return action.numpy(), state.numpy(), q.numpy()
@@ -184,76 +255,114 @@ def _gate_major(cell: torch.jit.ScriptModule) -> tuple[np.ndarray, np.ndarray, n
     return w_ih.T, np.ascontiguousarray(w_hh.reshape(4, w, w).transpose(0, 2, 1)), bias
 
 
+def fuse(module: torch.jit.ScriptModule) -> tuple[dict[str, np.ndarray], dict]:
+    """``NumpyStep``'s fused arrays and layout for an exported module: what the exporter stores in the file
+    (``NUMPY_STEP_FILE``) and what a file exported before that is fused into at load. Every term that reads only
+    the observation (the LSTM's input gates, the obs columns of every head's first layer, all their biases) is one
+    matrix, the terms that read the LSTM summary another, actor heads of one shape run as one batch (``_stack``),
+    and the cell's gates come out gate by gate (``_gate_major``). Raises ValueError for a layer it cannot fuse."""
+    heads = [_layers(head) for head in module.heads.children()]
+    critic = None if module.critic_head is None else _layers(module.critic_head)
+    if critic is None:
+        heads = heads[:1]  # without a critic the first proposal is the action; the others are never used
+    networks = [*heads, *([critic] if critic is not None else [])]
+    # Each network's slice of the fused LSTM state (width 0: feed-forward). The module lists every network,
+    # the actors dropped above included, so the zips below stop at the networks kept.
+    parts = [slice(offset, offset + width) for offset, width in zip(module.offsets, module.widths, strict=False)]
+    obs_dim = networks[0][0].weight.shape[0] - (parts[0].stop - parts[0].start)
+    width = int(module.width)
+    arrays: dict[str, np.ndarray] = {}
+    obs_terms, biases = [], []  # u = obs @ obs_terms + biases: the LSTM gates, then every first layer
+    if module.cell is not None:
+        w_ih, arrays["w_hh"], bias = _gate_major(module.cell)
+        obs_terms.append(w_ih)
+        biases.append(bias)
+    gates = sum(len(bias) for bias in biases)
+    summary_terms, columns, start = [], [], 0  # columns: each network's first layer in u[gates:]
+    for network, part in zip(networks, parts, strict=False):
+        weight, bias, _ = network[0]
+        part_width, out = part.stop - part.start, weight.shape[1]
+        summary_terms.append(np.zeros((width, out), np.float32))
+        summary_terms[-1][part] = weight[:part_width]
+        obs_terms.append(weight[part_width:part_width + obs_dim])
+        biases.append(bias)
+        columns.append((start, start + out))
+        start += out
+    arrays["obs_weight"] = np.ascontiguousarray(np.concatenate(obs_terms, axis=1), dtype=np.float32)
+    arrays["obs_bias"] = np.concatenate(biases).astype(np.float32)
+    # The summary reaches only the recurrent networks' columns (a feed-forward head's terms are all zero).
+    recurrent = [k for k, part in enumerate(parts[:len(networks)]) if part.stop > part.start]
+    summary = (columns[recurrent[0]][0], columns[recurrent[-1]][1]) if recurrent else (0, 0)
+    arrays["summary_weight"] = np.concatenate(summary_terms, axis=1)[:, slice(*summary)].copy()
+
+    def shape(k: int) -> tuple:
+        """What heads must share to run as one batch (their first layers' inputs are already fused)."""
+        return heads[k][0].weight.shape[1], heads[k][0].relu, [(x.weight.shape, x.relu) for x in heads[k][1:]]
+
+    groups = []  # runs of actor heads of one shape: first-layer columns, its ReLU, the rest's ReLUs, proposals
+    for _shape, run in itertools.groupby(range(len(heads)), key=shape):
+        members = list(run)
+        rest = _stack([heads[k][1:] for k in members])
+        for k, layer in enumerate(rest):
+            arrays[f"group{len(groups)}.{k}.weight"], arrays[f"group{len(groups)}.{k}.bias"] = layer.weight, layer.bias
+        groups.append({"columns": [columns[members[0]][0], columns[members[-1]][1]], "relu": heads[members[0]][0].relu,
+                       "layers": [layer.relu for layer in rest], "rows": [members[0], members[-1] + 1]})
+    layout = {"version": NUMPY_STEP_LAYOUT, "history": int(module.history), "width": width, "gates": int(gates),
+              "proposals": [len(heads), int(heads[0][-1].weight.shape[1])], "summary_columns": [int(summary[0]),
+              int(summary[1])], "groups": groups, "critic": None}
+    if critic is not None:
+        for k, layer in enumerate(critic[1:]):
+            arrays[f"critic.{k}.weight"], arrays[f"critic.{k}.bias"] = layer.weight, layer.bias
+        layout["critic"] = {"columns": list(columns[-1]), "relu": critic[0].relu,
+                            "layers": [layer.relu for layer in critic[1:]]}
+        arrays["action_weight"] = np.ascontiguousarray(critic[0].weight[parts[-1].stop - parts[-1].start + obs_dim:])
+    return arrays, json.loads(json.dumps(layout))  # plain ints and bools, as a file gives them back
+
+
 class NumpyStep:
-    """``StreamingPolicy.forward`` in float32 numpy, with the weights read out of the scripted module at load.
+    """``StreamingPolicy.forward`` in float32 numpy, from the fused arrays and layout of ``fuse``.
 
     Why: TorchScript pays ~5 us per op, ~100 us per IL-TD3 decision; numpy pays ~0.5 us per call, so the step
-    is as few calls as possible, fused at load: every term that reads only the observation (the LSTM's input
-    gates, the obs columns of every head's first layer, all their biases) is one matrix, the terms that read
-    the LSTM summary another, actor heads of one shape run as one batch (``_stack``), and the cell's gates come
-    out gate by gate (``_gate_major``). Same semantics as the module: restart slot ``step % H``, advance all H
-    slots, decide from slot ``max(0, step - H + 1) % H``, execute the highest-Q proposal with a tie going to the
-    first (``argmax``, like ``torch.argmax``), or always proposal ``proposal`` (an ablation of the selection; Q
-    is computed all the same). ``__init__`` refuses a module it does not reproduce.
+    is as few calls as possible (``fuse``). The exporter stores the fused arrays in the file, so a robot needs no
+    torch to run it; for a file exported before that, ``from_module`` fuses them at load and checks the result.
+    Same semantics as the module: restart slot ``step % H``, advance all H slots, decide from slot
+    ``max(0, step - H + 1) % H``, execute the highest-Q proposal with a tie going to the first (``argmax``, like
+    ``torch.argmax``), or always proposal ``proposal`` (an ablation of the selection; Q is computed all the same).
     """
 
-    def __init__(self, module: torch.jit.ScriptModule, proposal: int | None = None) -> None:
-        self.history, self._width = int(module.history), int(module.width)
-        heads = [_layers(head) for head in module.heads.children()]
-        critic = None if module.critic_head is None else _layers(module.critic_head)
-        if critic is None:
-            heads = heads[:1]  # without a critic the first proposal is the action; the others are never used
+    def __init__(self, arrays: Mapping[str, np.ndarray], layout: dict, proposal: int | None = None) -> None:
+        self.history, self._width, self._gates = layout["history"], layout["width"], layout["gates"]
+        self._proposals = tuple(layout["proposals"])
         self.proposal = proposal  # checked against the model by ``NavigationPolicy`` (``_check_proposal``)
-        networks = [*heads, *([critic] if critic is not None else [])]
-        # Each network's slice of the fused LSTM state (width 0: feed-forward). The module lists every network,
-        # the actors dropped above included, so the zips below stop at the networks kept.
-        parts = [slice(offset, offset + width) for offset, width in zip(module.offsets, module.widths, strict=False)]
-        obs_dim = networks[0][0].weight.shape[0] - (parts[0].stop - parts[0].start)
-        self._proposals = len(heads), heads[0][-1].weight.shape[1]
-        obs_terms, biases = [], []  # u = obs @ obs_terms + biases: the LSTM gates, then every first layer
-        self._w_hh: np.ndarray | None = None
-        if module.cell is not None:
-            w_ih, self._w_hh, bias = _gate_major(module.cell)
-            obs_terms.append(w_ih)
-            biases.append(bias)
-        self._gates = sum(len(bias) for bias in biases)
-        summary_terms, columns, start = [], [], 0  # columns: each network's first layer in u[_gates:]
-        for network, part in zip(networks, parts, strict=False):
-            weight, bias, _ = network[0]
-            width, out = part.stop - part.start, weight.shape[1]
-            summary_terms.append(np.zeros((self._width, out), np.float32))
-            summary_terms[-1][part] = weight[:width]
-            obs_terms.append(weight[width:width + obs_dim])
-            biases.append(bias)
-            columns.append(slice(start, start + out))
-            start += out
-        self._obs_weight = np.ascontiguousarray(np.concatenate(obs_terms, axis=1), dtype=np.float32)
-        self._obs_bias = np.concatenate(biases).astype(np.float32)
-        # The summary reaches only the recurrent networks' columns (a feed-forward head's terms are all zero).
-        recurrent = [k for k, part in enumerate(parts[:len(networks)]) if part.stop > part.start]
-        first, last = (columns[recurrent[0]].start, columns[recurrent[-1]].stop) if recurrent else (0, 0)
-        self._summary_columns = slice(first, last)
-        self._summary_weight = np.concatenate(summary_terms, axis=1)[:, self._summary_columns].copy()
+        self._obs_weight, self._obs_bias = arrays["obs_weight"], arrays["obs_bias"]
+        self._w_hh: np.ndarray | None = arrays.get("w_hh")
+        self._summary_columns = slice(*layout["summary_columns"])
+        self._summary_weight = arrays["summary_weight"]
 
-        def shape(k: int) -> tuple:
-            """What heads must share to run as one batch (their first layers' inputs are already fused)."""
-            return heads[k][0].weight.shape[1], heads[k][0].relu, [(x.weight.shape, x.relu) for x in heads[k][1:]]
+        def chain(prefix: str, relus: list[bool]) -> list[Layer]:
+            return [Layer(arrays[f"{prefix}.{k}.weight"], arrays[f"{prefix}.{k}.bias"], relu)
+                    for k, relu in enumerate(relus)]
 
-        self._groups = []  # runs of actor heads of one shape: first-layer columns, its ReLU, the rest, proposals
-        for _shape, run in itertools.groupby(range(len(heads)), key=shape):
-            members = list(run)
-            self._groups.append((slice(columns[members[0]].start, columns[members[-1]].stop), heads[members[0]][0].relu,
-                                 _stack([heads[k][1:] for k in members]), slice(members[0], members[-1] + 1)))
-        self._critic = None if critic is None else (columns[-1], critic[0].relu, critic[1:])
-        if critic is not None:
-            self._action_weight = np.ascontiguousarray(critic[0].weight[parts[-1].stop - parts[-1].start + obs_dim:])
-        self._check(TorchScriptStep(module), obs_dim)
+        self._groups = [(slice(*group["columns"]), group["relu"], chain(f"group{g}", group["layers"]),
+                         slice(*group["rows"])) for g, group in enumerate(layout["groups"])]
+        critic = layout["critic"]
+        self._critic = None if critic is None else (slice(*critic["columns"]), critic["relu"],
+                                                    chain("critic", critic["layers"]))
+        self._action_weight = arrays.get("action_weight")
 
-    def _check(self, reference: TorchScriptStep, obs_dim: int) -> None:
+    @classmethod
+    def from_module(cls, module: torch.jit.ScriptModule, proposal: int | None = None) -> NumpyStep:
+        """Fused from the module and checked against it; raises ValueError for a module it does not reproduce."""
+        step = cls(*fuse(module), proposal)
+        step.check(TorchScriptStep(module))
+        return step
+
+    def check(self, reference: TorchScriptStep) -> None:
         """Refuse a module this class does not reproduce (a newer ``StreamingPolicy``?) rather than diverge from
         it on the robot: both run H + 1 random observations, so every slot restarts and the decided-from slot
         moves. The action is compared where Q decides clearly (float32 rounding may break a near tie either way)."""
         ours, theirs = self.initial_state(), reference.initial_state()
+        obs_dim = self._obs_weight.shape[0]
         observations = np.random.default_rng(0).uniform(-1, 1, (self.history + 1, obs_dim)).astype(np.float32)
         for step, obs in enumerate(observations):
             (action, ours, q), (expected, theirs, expected_q) = self(obs, ours, step), reference(obs, theirs, step)
@@ -308,9 +417,16 @@ class NumpyStep:
         return actions[int(q.argmax()) if self.proposal is None else self.proposal], state, q
 
 
-STEPS: dict[str, Callable[[torch.jit.ScriptModule], DecisionStep]] = {"numpy": NumpyStep,
-                                                                      "torchscript": TorchScriptStep}
-"""The decision step of each engine."""
+ENGINES: tuple[Engine, ...] = ("numpy", "torchscript")
+
+
+def _decision_step(path: Path, model: ModelFile, engine: Engine, proposal: int | None) -> DecisionStep:
+    """The file's stored numpy step, or one fused from its module (checked), or the module itself."""
+    if engine == "numpy" and model.numpy_step is not None:
+        return NumpyStep(*model.numpy_step, proposal)
+    if engine == "torchscript":
+        return TorchScriptStep(load_module(path, "engine='torchscript'"))
+    return NumpyStep.from_module(load_module(path), proposal)
 
 
 class ProposalError(ValueError):
@@ -340,11 +456,10 @@ class NavigationPolicy:
     exporter whose module the numpy step refuses).
     """
 
-    def __init__(self, module: torch.jit.ScriptModule, metadata: dict, path: Path | None = None,
-                 engine: Engine = "numpy", proposal: int | None = None) -> None:
-        _check_proposal(proposal, engine, metadata, path)
+    def __init__(self, decision: DecisionStep, metadata: dict, path: Path | None = None,
+                 engine: Engine = "numpy") -> None:
         self.engine = engine
-        self._decision: DecisionStep = STEPS[engine](module) if proposal is None else NumpyStep(module, proposal)
+        self._decision = decision
         self.metadata = metadata
         self.path = path
         self.spec = ObservationSpec.from_dict(metadata["observation"])
@@ -355,9 +470,9 @@ class NavigationPolicy:
         if not (math.isfinite(self.period) and self.period > 0.0):
             raise ModelError(f"{name}: control_period {metadata['control_period']!r} is not a positive number of "
                              "seconds; the history cannot be sampled")
-        if self.history != metadata["history"] or self.history != int(module.history) or self.history < 1:
+        if self.history != metadata["history"] or self.history != decision.history or self.history < 1:
             raise ModelError(f"{name}: history {metadata['history']!r} in the metadata does not match the "
-                             f"network's H = {int(module.history)}")
+                             f"network's H = {decision.history}")
         self.last_q: np.ndarray = np.empty(0)
         """Q values of the proposals at the last decision (IL-TD3: [IL, TD3-LSTM]); empty without a critic."""
         recovery = metadata.get("recovery")
@@ -374,12 +489,14 @@ class NavigationPolicy:
         IL-TD3 model executes that proposal (0: the IL actor's, 1: the TD3-LSTM actor's, the order of
         ``last_q``) instead of the critic's choice, to measure what the selection is worth (numpy engine; not for
         a robot)."""
-        if engine not in STEPS:
-            raise ValueError(f"unknown engine {engine!r}; expected one of {', '.join(STEPS)}")
+        if engine not in ENGINES:
+            raise ValueError(f"unknown engine {engine!r}; expected one of {', '.join(ENGINES)}")
         path = Path(path)
-        module, metadata = _read(path)
+        model = _read(path)
+        metadata = model.metadata
+        _check_proposal(proposal, engine, metadata, path)
         try:
-            policy = cls(module, metadata, path, engine, proposal)
+            policy = cls(_decision_step(path, model, engine, proposal), metadata, path, engine)
             built_for = metadata.get("network", {}).get("obs_dim")
             if built_for is not None and built_for != policy.spec.size:
                 raise ModelError(f"{path}: model does not match its metadata: the network was built for {built_for} "
@@ -395,8 +512,7 @@ class NavigationPolicy:
 
     def copy(self) -> NavigationPolicy:
         """A policy for another robot: the same decision step (both engines' steps never write to their weights
-        or to the states passed in), its own history and rule. Loading the file again costs a TorchScript load and
-        the numpy step's check (~30-90 ms)."""
+        or to the states passed in), its own history and rule, without reading the file again."""
         other = copy.copy(self)
         other.recovery = copy.deepcopy(self.recovery)  # the rule keeps its timers in place: each robot needs its own
         other.reset()

@@ -46,6 +46,15 @@ def observations(steps: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).uniform(-1, 1, (steps, 38)).astype(np.float32)
 
 
+def without_numpy_step(src: Path, dst: Path) -> Path:
+    """A copy of an exported model as the exporter wrote it before it stored the numpy decision step."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            if not item.filename.endswith("/extra/numpy_step.npz"):
+                zout.writestr(item, zin.read(item))
+    return dst
+
+
 def test_export_load_gives_identical_actions(tmp_path):
     actors, critic = il_td3_networks()
     path = export_policy(tmp_path / "p.pt", algorithm="il-td3", actors=actors, critic=critic, network=SMALL)
@@ -160,14 +169,30 @@ def test_shipped_model_reaches_goals_on_a_few_test_runs():
     assert "reached" in outcomes, outcomes
 
 
+def test_export_of_an_exported_model_adds_the_numpy_step_and_keeps_weights_and_metadata(tmp_path, capsys):
+    """`iltd3 export OLD.pt -o NEW.pt` upgrades a file exported before the numpy step was stored in it: NEW decides
+    bit for bit as OLD (whose step is fused from its module at load), and its metadata is OLD's."""
+    from iltd3_nav.export import main as export_main
+    from iltd3_nav.runtime import read_metadata
+
+    old = without_numpy_step(export_random_policy(tmp_path / "model.pt", seed=4), tmp_path / "old.pt")
+    assert export_main([str(old), "-o", str(tmp_path / "new.pt")]) == 0
+    assert capsys.readouterr().out == f"wrote {tmp_path / 'new.pt'}\n"
+    with zipfile.ZipFile(tmp_path / "new.pt") as archive:
+        assert any(name.endswith("/extra/numpy_step.npz") for name in archive.namelist())
+    assert read_metadata(tmp_path / "new.pt") == read_metadata(old)
+    before, after = NavigationPolicy.load(old), NavigationPolicy.load(tmp_path / "new.pt")
+    for t, obs in enumerate(observations(30, seed=6)):
+        np.testing.assert_array_equal(after.decide(obs, 0.1 * t), before.decide(obs, 0.1 * t))
+        np.testing.assert_array_equal(after.last_q, before.last_q)
+
+
 def test_export_refuses_what_is_not_a_training_checkpoint_in_one_line(tmp_path, capsys):
     from iltd3_nav.export import main as export_main
 
     pickled_garbage = tmp_path / "garbage.pt"
     pickled_garbage.write_bytes(b"garbage\x80\x04\x95")  # unpickles partway, then fails
-    model = export_random_policy(tmp_path / "model.pt")
-    for source, message in ((pickled_garbage, "not a readable checkpoint (UnpicklingError"),
-                            (model, "not an iltd3 training checkpoint (an exported model?")):
-        assert export_main([str(source), "-o", str(tmp_path / "out.pt")]) == 1
-        err = capsys.readouterr().err
-        assert err.startswith(f"iltd3 export: {source}: {message}") and err.count("\n") == 1, err
+    assert export_main([str(pickled_garbage), "-o", str(tmp_path / "out.pt")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"iltd3 export: {pickled_garbage}: not a readable checkpoint (UnpicklingError") \
+        and err.count("\n") == 1, err

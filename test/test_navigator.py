@@ -10,6 +10,7 @@ import ast
 import json
 import math
 import subprocess
+import sys
 import time
 import zipfile
 from array import array
@@ -245,6 +246,27 @@ def test_scans_in_commands_out_then_stale_input_stops_and_recovers(launch, rig, 
     assert rig.until(lambda: rig.commands[-1][1:] == (0.0, 0.0), timeout=2.0)
     out = proc.communicate(timeout=10)[0]
     assert out.count("stale-input: no") == 1, out  # logged once per state change, not per tick
+
+
+# The executable run as on a robot without torch: any import of it fails.
+WITHOUT_TORCH = (sys.executable, "-c", """
+import importlib.abc, runpy, sys
+class NoTorch(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name == "torch" or name.startswith("torch."):
+            raise ModuleNotFoundError(f"No module named {name!r}")
+sys.meta_path.insert(0, NoTorch())
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+""")
+
+
+def test_the_navigator_drives_without_torch(launch, rig, model):
+    """The exported file carries its numpy decision step: a robot needs no torch to run the navigator."""
+    proc = start_navigator(launch, model, "goal_x:=3.0", "goal_y:=0.0", prefix=WITHOUT_TORCH)
+    rig.connected()
+    assert rig.until(lambda: len(rig.commands) >= 10 and rig.state() == "navigating"), (rig.status, proc.poll())
+    assert all(within_limits(v, w) for _, v, w in rig.commands)
 
 
 # What a job started with `cmd &` from a script (or a non-interactive shell) starts as: SIGINT ignored.

@@ -9,7 +9,7 @@ import zipfile
 import numpy as np
 import pytest
 import torch
-from test_export import SMALL, SMALL_FF, il_td3_networks, observations, reference_decisions
+from test_export import SMALL, SMALL_FF, il_td3_networks, observations, reference_decisions, without_numpy_step
 
 from iltd3_nav.export import export_policy, export_random_policy
 from iltd3_nav.models import Actor, Critic, NetworkConfig
@@ -214,7 +214,7 @@ def test_bad_model_files_raise_model_error_naming_the_file(tmp_path):
                     flipped.name: "checksum mismatch in", method.name: "corrupt",
                     bad_period.name: "control_period -0.1 is not a positive",
                     bad_history.name: "history 7 in the metadata does not match the network's H = 4",
-                    truncated.name: "not an exported model|corrupt", other_zip.name: "corrupt",
+                    truncated.name: "not an exported model|corrupt", other_zip.name: "no metadata.json",
                     future.name: "format version 99", plain.name: "no metadata.json",
                     checkpoint.name: "a torch.save file .a training checkpoint.*iltd3 export",
                     "run": "is a folder, not a model file .a training run: export it first"}
@@ -244,7 +244,7 @@ def assert_same_decision(action: np.ndarray, q: np.ndarray, expected_action: np.
 def assert_numpy_step_matches(path, steps: int = 2000) -> set[int]:
     """Feed both steps the same long random stream, each its own state; returns the proposals executed."""
     module = torch.jit.load(str(path))
-    ours, reference = NumpyStep(module), TorchScriptStep(module)
+    ours, reference = NumpyStep.from_module(module), TorchScriptStep(module)
     state, reference_state = ours.initial_state(), reference.initial_state()
     chosen = set()
     for step, obs in enumerate(observations(steps, seed=11)):
@@ -283,6 +283,56 @@ def test_numpy_step_matches_any_mix_of_proposers(tmp_path):
     for name, proposers in (("ff-first.pt", actors[:2]), ("recurrent-first.pt", actors[1:3])):
         assert_numpy_step_matches(export_policy(tmp_path / name, algorithm="il", actors=proposers, critic=None,
                                                 network=SMALL), steps=200)
+
+
+NO_TORCH = """
+import importlib.abc, json, sys
+class NoTorch(importlib.abc.MetaPathFinder):  # as on a robot where torch is not installed
+    def find_spec(self, name, path, target=None):
+        if name == "torch" or name.startswith("torch."):
+            raise ModuleNotFoundError(f"No module named {name!r}")
+sys.meta_path.insert(0, NoTorch())
+import numpy as np
+from iltd3_nav.runtime import ModelError, NavigationPolicy
+observations = np.load(sys.argv[2])
+try:
+    policy = NavigationPolicy.load(sys.argv[1])
+except ModelError as error:
+    print(json.dumps({"error": str(error)}))
+else:
+    decided = [policy.decide(obs, 0.1 * t).tolist() + policy.last_q.tolist() for t, obs in enumerate(observations)]
+    print(json.dumps({"decided": decided, "torch": "torch" in sys.modules}))
+"""
+
+
+def test_a_model_runs_without_torch_as_it_does_with_it(tmp_path):
+    """The file carries its numpy decision step, so a robot without torch runs it, bit for bit as with torch; a
+    file exported before that says it needs torch and how to upgrade it."""
+    import subprocess
+    import sys
+
+    from iltd3_nav.recovery import RecoveryConfig
+
+    path = export_random_policy(tmp_path / "p.pt", seed=9, recovery=RecoveryConfig(stand_speed=1.0))
+    obs = observations(40, seed=13)
+    np.save(tmp_path / "obs.npy", obs)
+
+    def without_torch(model):
+        run = subprocess.run([sys.executable, "-c", NO_TORCH, str(model), str(tmp_path / "obs.npy")],
+                             capture_output=True, text=True, check=True, timeout=120)
+        return json.loads(run.stdout)
+
+    ran = without_torch(path)
+    assert ran["torch"] is False
+    policy = NavigationPolicy.load(path)
+    expected = [policy.decide(o, 0.1 * t).tolist() + policy.last_q.tolist() for t, o in enumerate(obs)]
+    assert policy.recovery is not None and policy.recovering, "the test needs the rule to act"
+    assert ran["decided"] == expected
+    old = without_numpy_step(path, tmp_path / "old.pt")
+    error = without_torch(old)["error"]
+    assert "needs torch, which is not installed" in error and f"iltd3 export {old} -o NEW.pt" in error
+    fused = NavigationPolicy.load(old)  # with torch: fused from the module at load, the same step
+    assert [fused.decide(o, 0.1 * t).tolist() + fused.last_q.tolist() for t, o in enumerate(obs)] == expected
 
 
 def test_the_engines_agree_through_the_history_bookkeeping(tmp_path):

@@ -24,7 +24,6 @@ from typing import get_args
 
 import numpy as np
 import rclpy
-import torch
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
@@ -350,7 +349,6 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
     if (status := check_cli(argv, NODE_NAME, SUMMARY, PARAMETERS)) is not None:
         return status
-    torch.set_num_threads(1)  # torch runs only at load (the numpy step's check); threads would starve the DDS
     return run_node(argv, NODE_NAME, NavigatorNode, stop=stop_robot)
 
 
