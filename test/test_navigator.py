@@ -589,12 +589,50 @@ def test_non_finite_lidar_offsets_refuse_to_start(ros_env, model, name):
         rclpy.shutdown()
 
 
-def test_a_goal_parameter_without_its_other_half_refuses_to_start(ros_env, model):
+def test_a_goal_parameter_without_its_other_half_or_infinite_refuses_to_start(ros_env, model):
     rclpy.init()
     try:
-        with pytest.raises(StartupError, match=r"goal_x=1\.0, goal_y=nan: set both or neither"):
-            in_process_navigator(model, goal_x=1.0)
+        for goal, shown in (({"goal_x": 1.0}, r"goal_x=1\.0, goal_y=nan"),
+                            ({"goal_x": math.inf, "goal_y": math.inf}, "goal_x=inf, goal_y=inf")):  # not "unset"
+            with pytest.raises(StartupError, match=f"{shown}: set both .finite. or neither"):
+                in_process_navigator(model, **goal)
     finally:
+        rclpy.shutdown()
+
+
+def test_the_speed_cap_and_the_stop_distance_parameters_apply(ros_env, model, one_torch_thread):
+    """The robot's own limits (max_linear_velocity, stop_distance) narrow what the policy asks for."""
+    rclpy.init()
+    try:
+        capped, capped_sent = in_process_navigator(model, goal_x=50.0, goal_y=0.0, max_linear_velocity=0.1)
+        wary, wary_sent = in_process_navigator(model, goal_x=50.0, goal_y=0.0, stop_distance=1.0)
+        for node, distance in ((capped, 3.0), (wary, 0.6)):  # 0.6 m ahead: inside the 1.0 m asked for
+            node.policy.act = lambda *args, **kwargs: (0.4, 0.0)  # full ahead
+            node.on_odom(odom_message())
+            node.on_scan(scan_message(distance=distance))
+            node.destroy_node()
+    finally:
+        rclpy.shutdown()
+    assert capped_sent.sent[-1].linear.x == pytest.approx(0.1)
+    assert wary_sent.sent[-1].linear.x == 0.0 and wary.supervisor.status()["state"] == "blocked"
+
+
+def test_a_non_finite_goal_is_refused_and_a_cancel_stops_at_once(ros_env, model, one_torch_thread):
+    rclpy.init()
+    node, recorder = in_process_navigator(model, goal_x=50.0, goal_y=0.0)
+    try:
+        node.policy.act = lambda *args, **kwargs: (0.4, 0.0)
+        node.on_odom(odom_message())
+        node.on_scan(scan_message())
+        goal = PoseStamped()
+        goal.header.frame_id = "odom"
+        goal.pose.position.x = math.nan
+        node.on_goal(goal)  # refused with a log line; the goal being pursued stays
+        assert node.supervisor.goal == (50.0, 0.0) and recorder.sent[-1].linear.x == 0.4
+        node.on_cancel(Empty())
+        assert recorder.sent[-1].linear.x == 0.0 and node.supervisor.goal is None  # now, not at the next tick
+    finally:
+        node.destroy_node()
         rclpy.shutdown()
 
 

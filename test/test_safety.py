@@ -387,14 +387,18 @@ def test_policy_failures_stop_the_robot():
     failed = sup.decide(0.0, CLEAR, broken)
     assert (failed.state, failed.v, failed.w) == (State.ERROR, 0.0, 0.0)
     assert "tensor shape mismatch" in failed.detail
-    nan = sup.decide(0.0, CLEAR, lambda *_: (math.nan, 0.0))
-    assert (nan.state, nan.detail, nan.v) == (State.ERROR, "policy returned a non-finite command", 0.0)
+    for command in ((math.nan, 0.0), (0.1, math.nan), (0.1, math.inf)):
+        nan = sup.decide(0.0, CLEAR, lambda *_, command=command: command)
+        assert (nan.state, nan.detail, nan.v, nan.w) == (State.ERROR, "policy returned a non-finite command", 0.0, 0.0)
 
 
 def test_changed_flag_marks_state_transitions_only():
     sup = navigating()
     flags = [sup.decide(0.0, CLEAR, FULL_SPEED).changed for _ in range(3)]
     assert flags == [True, False, False]
+    no_beams = ScanReport(0, 0.0, 0.0, False, "scan has no usable beams")
+    errors = [sup.decide(0.0, no_beams, FULL_SPEED), sup.decide(0.0, CLEAR, lambda *_: (math.nan, 0.0))]
+    assert [(e.state, e.changed) for e in errors] == [(State.ERROR, True), (State.ERROR, True)]  # another reason
 
 
 # --- emergency stop and acceleration limits ---------------------------------------------------------
@@ -472,6 +476,28 @@ def test_acceleration_limits_ramp_commands_but_not_stops():
     assert [d.w for d in ramp] == pytest.approx([-0.2, -0.4, -0.6])
     near = ScanReport(360, ahead=0.1, behind=math.inf, sees_behind=True)
     assert sup.decide(0.35, near, FULL_SPEED).v == 0.0  # the e-stop is not smoothed
+
+
+def test_a_policy_braking_is_ramped_too():
+    sup = navigating(SafetyConfig(max_linear_accel=1.0))
+    speeds = []
+    for step, wanted in enumerate([0.5] * 8 + [0.0]):
+        sup.on_odometry(0.1 * step, 0.0, 0.0, 0.0)
+        sup.on_scan(0.1 * step)
+        speeds.append(sup.decide(0.1 * step, CLEAR, lambda *_, wanted=wanted: (wanted, 0.0)).v)
+    assert speeds[-2:] == pytest.approx([0.5, 0.4])  # the policy's stop is a ramp; the e-stop's is not (above)
+
+
+def test_a_clock_step_back_within_stale_timeout_never_leaves_the_limits():
+    """A clock corrected back by 0.1 s with acceleration limits on: the step spans no negative time (a negative
+    one turned a standing robot's command into v = -0.1 on a base that cannot reverse)."""
+    sup = navigating(SafetyConfig(max_linear_accel=1.0, max_angular_accel=1.0))
+    for t in (0.0, 0.1, 0.2, 0.3):
+        sup.on_odometry(t, 0.0, 0.0, 0.0)
+        sup.on_scan(t)
+        sup.decide(t, CLEAR, lambda *_: (0.0, 0.0))  # standing
+    back = sup.decide(0.2, CLEAR, lambda *_: (0.0, 0.0))
+    assert (back.v, back.w) == (0.0, 0.0)
 
 
 def test_a_goal_after_an_idle_spell_without_scans_ramps_up_from_standing():

@@ -195,9 +195,10 @@ class NavigatorNode(ConfiguredNode):
             self.create_timer(self.policy.period, self.on_control_timer)
 
         goal = get("goal_x"), get("goal_y")
-        if math.isfinite(goal[0]) != math.isfinite(goal[1]):
-            raise StartupError(f"cannot start: goal_x={goal[0]!r}, goal_y={goal[1]!r}: set both or neither")
-        if math.isfinite(goal[0]):
+        unset = math.isnan(goal[0]), math.isnan(goal[1])  # NaN, the default, is "no start-up goal"; inf is no goal
+        if unset[0] != unset[1] or any(math.isinf(value) for value in goal):
+            raise StartupError(f"cannot start: goal_x={goal[0]!r}, goal_y={goal[1]!r}: set both (finite) or neither")
+        if not unset[0]:
             self.start_goal(*goal, self.odom_frame)
         self.get_logger().info(
             f"model {path} ({self.policy.metadata.get('algorithm', '?')}); limits v in [{limits.v_min:g}, "
