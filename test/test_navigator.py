@@ -245,7 +245,10 @@ def test_scans_in_commands_out_then_stale_input_stops_and_recovers(launch, rig, 
     rig.playing = False
     assert rig.until(lambda: rig.commands[-1][1:] == (0.0, 0.0), timeout=2.0)
     out = proc.communicate(timeout=10)[0]
-    assert out.count("stale-input: no") == 1, out  # logged once per state change, not per tick
+    # logged once per state change, not per tick (before the first scan, discovery may match odometry first and
+    # log "no scan" while waiting: that is not the silence this test made)
+    silence = out[out.index("navigating: navigating"):]
+    assert silence.count("stale-input: no") == 1, out
 
 
 # The executable run as on a robot without torch: any import of it fails.
