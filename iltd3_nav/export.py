@@ -28,7 +28,6 @@ from iltd3_nav.recovery import RecoveryConfig
 from iltd3_nav.runtime import (
     METADATA_FILE,
     NUMPY_STEP_FILE,
-    ModelError,
     is_exported_model,
     load_module,
     numpy_step_file,
@@ -142,10 +141,7 @@ def export_model_file(source: str | Path, out: str | Path) -> Path:
     """An exported model written again by this version (same module and metadata; files exported before the
     numpy step was stored gain it, so a robot runs them without torch)."""
     source = Path(source)
-    try:
-        return save_model(load_module(source), read_metadata(source), out)
-    except ModelError as error:
-        raise ValueError(str(error)) from error
+    return save_model(load_module(source), read_metadata(source), out)  # a ModelError is the ValueError main reports
 
 
 def export_random_policy(path: str | Path, *, algorithm: str = "il-td3", history: int = 4, seed: int = 0,
