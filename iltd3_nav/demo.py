@@ -36,7 +36,7 @@ import numpy as np
 from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.evaluation import Trajectory
 from iltd3_nav.perception import yaw_from_quaternion
-from iltd3_nav.processes import NotInstalledError, init_rclpy_for_a_command, installed_node, stop_processes
+from iltd3_nav.processes import NotInstalledError, init_rclpy_for_a_command, installed_node, spin_once, stop_processes
 from iltd3_nav.sim.world import World, WorldError, load_world
 
 WORLD = "test"
@@ -194,7 +194,6 @@ class Operator:
         from std_msgs.msg import String
         from visualization_msgs.msg import MarkerArray
 
-        self.rclpy = rclpy
         self.node = rclpy.create_node("iltd3_demo")
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.String = String
@@ -230,7 +229,7 @@ class Operator:
             if predicate():
                 return True
             nodes.check_alive()
-            self.rclpy.spin_once(self.node, timeout_sec=0.05)
+            spin_once(self.node, timeout_sec=0.05)
         return predicate()
 
     def wait_ready(self, nodes: Nodes) -> None:

@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 from iltd3_nav.bagio import COMPRESSIONS
 from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.perception import yaw_from_quaternion
-from iltd3_nav.processes import init_rclpy_for_a_command, node_command, stop_processes
+from iltd3_nav.processes import init_rclpy_for_a_command, node_command, spin_once, stop_processes
 from iltd3_nav.sim.robot import ActionLimits, RobotConfig
 
 RECORDED_TOPICS = ["/scan", "/odom", "/cmd_vel", "/goal_pose", "/episode", "/sim/outcome"]
@@ -192,7 +192,7 @@ def record_demos(world_name: str, episodes: int, output: Path, *, beams: int = 1
                        logs / "sim.log")
         deadline = time.monotonic() + startup_timeout
         while not driver.recorder_listening():
-            rclpy.spin_once(driver, timeout_sec=0.05)
+            spin_once(driver, timeout_sec=0.05)
             if children.dead() or time.monotonic() > deadline:
                 raise RuntimeError(f"{children.dead() or 'the recorder'} did not come up in {startup_timeout:.0f} s;"
                                    f" see the logs in {logs}")
@@ -201,7 +201,7 @@ def record_demos(world_name: str, episodes: int, output: Path, *, beams: int = 1
         deadline = time.monotonic() + budget
         with tqdm(total=episodes, desc="demos", unit="episode", disable=not progress) as bar:
             while len(driver.outcomes) < episodes:
-                rclpy.spin_once(driver, timeout_sec=0.05)
+                spin_once(driver, timeout_sec=0.05)
                 if len(driver.outcomes) > bar.n:
                     bar.update(len(driver.outcomes) - bar.n)
                 if children.dead():
@@ -210,7 +210,7 @@ def record_demos(world_name: str, episodes: int, output: Path, *, beams: int = 1
                     raise RuntimeError(f"only {len(driver.outcomes)} of {episodes} episodes in {budget:.0f} s")
         end = time.monotonic() + 1.0  # let the last mark and outcome reach the recorder
         while time.monotonic() < end:
-            rclpy.spin_once(driver, timeout_sec=0.05)
+            spin_once(driver, timeout_sec=0.05)
     finally:
         children.stop()
         driver.destroy_node()

@@ -17,19 +17,43 @@ from pathlib import Path
 
 def init_rclpy_for_a_command() -> None:
     """``rclpy.init`` for a command that spins its own node (demo, demos, replay): Ctrl-C and SIGTERM raise
-    KeyboardInterrupt in the main thread, between callbacks, so the command's ``finally`` stops its children with
-    the ROS context still valid. rclpy's own handlers shut the context down under a running spin instead, which
-    surfaces as ExternalShutdownException or as whatever error the call it interrupted then hits."""
+    KeyboardInterrupt in the main thread, so the command's ``finally`` stops its children with the ROS context
+    still valid. rclpy's own handlers shut the context down under a running spin instead, which surfaces as
+    ExternalShutdownException or as whatever error the call it interrupted then hits. Spin with ``spin_once``."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, _interrupt)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, _interrupt)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
 
 
+_spinning = False
+_held_signals: list[int] = []
+
+
 def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
+    if _spinning:
+        _held_signals.append(signum)
+    else:
+        raise KeyboardInterrupt
+
+
+def spin_once(node, timeout_sec: float) -> None:
+    """``rclpy.spin_once``, with a signal's KeyboardInterrupt held until it returns. Raised inside the spin, it
+    could land in Python code that rclpy's C++ calls while taking a message, where pybind11 turns it into
+    "RuntimeError: Unable to convert call argument", a traceback instead of a clean stop (a CI run hit it)."""
+    import rclpy
+
+    global _spinning
+    _spinning = True
+    try:
+        rclpy.spin_once(node, timeout_sec=timeout_sec)
+    finally:
+        _spinning = False
+    if _held_signals:
+        _held_signals.clear()
+        raise KeyboardInterrupt
 
 
 class NotInstalledError(RuntimeError):

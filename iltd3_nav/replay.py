@@ -34,7 +34,7 @@ from pathlib import Path
 
 from iltd3_nav.bagio import BagError, BagWriter, TopicInfo, jazzy_store, qos_profile
 from iltd3_nav.cli import HelpFormatter
-from iltd3_nav.processes import init_rclpy_for_a_command
+from iltd3_nav.processes import init_rclpy_for_a_command, spin_once
 from iltd3_nav.safety import SAME_GOAL_DISTANCE
 
 ACTIVE_STATES = {"navigating", "blocked", "stale-input", "error"}
@@ -214,7 +214,7 @@ def replay(args: argparse.Namespace) -> tuple[int, int]:
     try:
         deadline = time.monotonic() + args.wait
         while not node.navigator_ready():
-            rclpy.spin_once(node, timeout_sec=0.05)
+            spin_once(node, timeout_sec=0.05)
             if time.monotonic() > deadline:
                 raise ReplayError(f"no navigator on {args.scan_topic}, {args.odom_topic}, {args.goal_topic}, "
                                   f"{args.cmd_topic} and {args.status_topic} after {args.wait:g} s: start "
@@ -228,7 +228,7 @@ def replay(args: argparse.Namespace) -> tuple[int, int]:
             if args.rate > 0:
                 wait = start_wall + (t_ns - start_bag) * 1e-9 / args.rate - time.monotonic()
                 while wait > 0:
-                    rclpy.spin_once(node, timeout_sec=min(wait, 0.05))
+                    spin_once(node, timeout_sec=min(wait, 0.05))
                     wait = start_wall + (t_ns - start_bag) * 1e-9 / args.rate - time.monotonic()
             answered = node.answers
             node.play(role, t_ns, node.goal_message(t_ns, *goal) if role == "goal" else data)
@@ -241,10 +241,10 @@ def replay(args: argparse.Namespace) -> tuple[int, int]:
                 after_goal = False
             elif args.lockstep:
                 _settle(node, args.settle)
-            rclpy.spin_once(node, timeout_sec=0)
+            spin_once(node, timeout_sec=0)
         end = time.monotonic() + 0.5  # the answer to the last scan and the final status
         while time.monotonic() < end:
-            rclpy.spin_once(node, timeout_sec=0.05)
+            spin_once(node, timeout_sec=0.05)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -280,7 +280,6 @@ def _sync_clock(node, start_ns: int, preroll: list[tuple[str, bytes]], timeout: 
     two navigator status messages arrived. Its heartbeat runs on our clock, so then it hears us: best-effort
     readers drop samples until both sides have matched, and this way only these pre-roll copies are lost
     (the navigator has no goal yet, so a scan only refreshes its freshness watch, never the policy)."""
-    import rclpy
 
     preroll_ns = 30_000_000_000
     node.clock_offset_ns = max(0, preroll_ns + 1_000_000_000 - start_ns)  # a sim bag starts near t = 0
@@ -296,31 +295,29 @@ def _sync_clock(node, start_ns: int, preroll: list[tuple[str, bytes]], timeout: 
         for role, data in preroll:
             node.publish(role, data, start_ns - t_ns)
         t_ns = min(t_ns + 100_000_000, start_ns - 1)
-        rclpy.spin_once(node, timeout_sec=0.02)
+        spin_once(node, timeout_sec=0.02)
     _settle(node, 0.05)
 
 
 def _settle(node, seconds: float) -> None:
     """Spin a moment so the navigator handles what was just sent before the next scan: DDS delivers each
     topic on its own, and the navigator takes a ready scan before ready odometry."""
-    import rclpy
 
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        rclpy.spin_once(node, timeout_sec=max(0.0, end - time.monotonic()))
+        spin_once(node, timeout_sec=max(0.0, end - time.monotonic()))
 
 
 def _wait_for_answer(node, answered: int, timeout: float, after_goal: bool) -> None:
     """Spin until the navigator answered the scan just played. Once it has answered before and is no longer
     pursuing a goal (reached, idle) it answers no more scans: no waiting then, unless a goal was played since the
     last scan (the navigator publishes its new state only when it decides on this scan)."""
-    import rclpy
 
     deadline = time.monotonic() + timeout
     while node.answers == answered and time.monotonic() < deadline:
         if node.answers > 0 and node.state not in ACTIVE_STATES and not after_goal:
             return
-        rclpy.spin_once(node, timeout_sec=0.01)
+        spin_once(node, timeout_sec=0.01)
 
 
 def main(argv: list[str]) -> int:
