@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import time
 from pathlib import Path
@@ -40,15 +41,15 @@ def same_payloads(received: list[bytes], sent: list[bytes]) -> bool:
         for r, s in zip(received, sent, strict=True))
 
 
-def start_recorder(launch, bag: Path, *params: str):
-    return launch([*executable("recorder"), "--ros-args", "-p", f"output:={bag}", *params])
+def start_recorder(launch, bag: Path, *params: str, **popen):
+    return launch([*executable("recorder"), "--ros-args", "-p", f"output:={bag}", *params], **popen)
 
 
-def string_publisher(node, topic="/episode"):
+def string_publisher(node, topic="/episode", depth=100):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    return node.create_publisher(String, topic, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    return node.create_publisher(String, topic, QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE))
 
 
 def published_strings(node, publisher, texts, recorder_proc):
@@ -111,6 +112,30 @@ def test_round_trip_same_bytes_real_qos_and_complete_bag(tmp_path, launch, node,
         assert [m.data for _, c, m in mcap.iter_messages() if c.topic == "/episode"] == by_topic["/episode"]
         channels = {c.topic: c for c in mcap.get_summary().channels.values()}
         assert channels["/scan"].metadata["topic_type_hash"].startswith("RIHS01_")
+
+
+def test_messages_acknowledged_before_the_stop_signal_are_all_in_the_bag(tmp_path, launch, node) -> None:
+    """DDS acknowledges a message on arrival, before the recorder has taken it: a script that publishes a burst,
+    waits for the acknowledgements and stops the recorder at once still finds every message in the bag. The
+    recorder runs at the lowest priority on this process's CPU, so a backlog is left for the signal to find."""
+    from rclpy.duration import Duration
+
+    bag = tmp_path / "burst"
+    cpu = {min(os.sched_getaffinity(0))}
+    recorder = start_recorder(launch, bag, "-p", "topics:=[/episode]",
+                              preexec_fn=lambda: (os.sched_setaffinity(0, cpu), os.nice(19)))
+    episode = string_publisher(node, depth=1000)
+    everywhere = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, cpu)
+    try:
+        texts = published_strings(node, episode, [f"{i:04d}" + "x" * 20_000 for i in range(1000)], recorder)
+        assert episode.wait_for_all_acked(Duration(seconds=10))
+        recorder.send_signal(signal.SIGINT)
+    finally:
+        os.sched_setaffinity(0, everywhere)
+    assert recorder.wait(timeout=15) == 0
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["message_count"] == len(texts)
 
 
 def test_sigkill_loses_under_a_second(tmp_path, launch, node) -> None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import difflib
 import signal
 import sys
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -33,6 +34,8 @@ from rclpy.utilities import remove_ros_args
 
 SPIN_TIMEOUT = 0.1
 """s of wall time the executor waits at most, so SIGINT/SIGTERM are seen even with a paused /clock."""
+DRAIN_TIMEOUT = 1.0
+"""s a stopping node with a ``drain`` count (``run_node``) spends at most taking what DDS already delivered."""
 
 EXECUTOR_FLAG = "--executor"
 EXECUTORS: dict[str, Callable[[], Executor]] = {"events": EventsExecutor, "single": SingleThreadedExecutor}
@@ -190,6 +193,7 @@ def run_node(
     keep_going: Callable[[Node], bool] = lambda node: True,
     stop: Callable[[Node], None] = lambda node: None,
     status: Callable[[Node], int] = lambda node: 0,
+    drain: Callable[[Node], int] | None = None,
 ) -> int:
     """Init rclpy, build the node, spin until SIGINT/SIGTERM (or ``keep_going`` turns false), clean up.
 
@@ -199,7 +203,8 @@ def run_node(
     callback would leave whatever it was doing half done (a bag chunk half written, rclpy's executor mid-task).
     The executor is ``argv``'s ``--executor`` (module docstring); both kinds run every callback in this thread.
     A ``StartupError`` from ``make_node`` (or a bad ``--executor``) is logged as one fatal line, status 1;
-    otherwise the exit status is ``status(node)``.
+    otherwise the exit status is ``status(node)``. ``drain`` (how many messages the node has handled so far)
+    makes a stop signal first take what DDS already delivered (``_drain``).
     """
     stopping: list[int] = []
     # Installed whatever the signals inherited, as rclpy's own handlers are: a job started in the background
@@ -219,6 +224,8 @@ def run_node(
     try:
         while rclpy.ok() and keep_going(node) and not stopping:
             executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+        if stopping and drain is not None:
+            _drain(executor, node, drain)
     except ExternalShutdownException:
         pass
     finally:
@@ -227,3 +234,15 @@ def run_node(
         node.destroy_node()
         rclpy.try_shutdown()
     return status(node)
+
+
+def _drain(executor: Executor, node: Node, handled: Callable[[Node], int]) -> None:
+    """Spin without waiting until three passes in a row handle nothing new (or ``DRAIN_TIMEOUT``): a publisher
+    that saw its messages acknowledged and then stopped the node (a script ending a recording) finds them all
+    in the bag, though DDS acknowledges a message on arrival, before the node has taken it."""
+    deadline = time.monotonic() + DRAIN_TIMEOUT
+    idle = 0
+    while idle < 3 and rclpy.ok() and time.monotonic() < deadline:
+        before = handled(node)
+        executor.spin_once(timeout_sec=0)
+        idle = 0 if handled(node) != before else idle + 1

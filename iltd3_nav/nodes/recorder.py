@@ -173,7 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     if (status := check_cli(argv, NODE_NAME, SUMMARY, PARAMETERS)) is not None:
         return status
     return run_node(argv, NODE_NAME, Recorder, keep_going=lambda node: node.error is None,
-                    stop=Recorder.close, status=lambda node: 1 if node.error else 0)
+                    stop=Recorder.close, status=lambda node: 1 if node.error else 0,
+                    drain=lambda node: node.writer.message_count)
 
 
 if __name__ == "__main__":
