@@ -92,6 +92,9 @@ def export_policy(
     check_algorithm(algorithm)
     if network.obs_dim != observation.size:
         raise ValueError(f"networks take {network.obs_dim} inputs but the observation has {observation.size}")
+    networks = [*actors, *([] if critic is None else [critic])]
+    if not all(bool(torch.isfinite(p).all()) for net in networks for p in net.parameters()):
+        raise ValueError("the networks have non-finite weights (did training diverge?): export an earlier checkpoint")
     histories = {a.config.history for a in actors if a.config.recurrent}
     if histories - {network.history}:
         raise ValueError(f"recurrent actors with histories {sorted(histories)}: the policy keeps one, "

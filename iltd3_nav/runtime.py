@@ -372,7 +372,8 @@ class NumpyStep:
             # the action is the module's only where the module executes the same proposal
             if clear and (self.proposal is None or self.proposal == int(np.argmax(expected_q))):
                 compared.append((action, expected))
-            if any(a.shape != b.shape or not np.allclose(a, b, rtol=ENGINE_TOLERANCE, atol=ENGINE_TOLERANCE)
+            if any(a.shape != b.shape or not np.allclose(a, b, rtol=ENGINE_TOLERANCE, atol=ENGINE_TOLERANCE,
+                                                          equal_nan=True)  # NaN weights: for the caller to refuse
                    for a, b in compared):
                 raise ValueError("the numpy decision step does not reproduce this model's TorchScript module; "
                                  "load the model with engine='torchscript'")

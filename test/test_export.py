@@ -80,6 +80,17 @@ def test_il_td3_executes_the_higher_q_proposal(tmp_path):
     assert chosen == {0, 1}, "random networks should pick each proposer at least once over 40 states"
 
 
+@pytest.mark.parametrize("network", [0, 1, 2], ids=["il actor", "td3 actor", "critic"])
+def test_export_refuses_networks_with_non_finite_weights(tmp_path, network):
+    """A diverged training run is refused at export, not found out on the robot."""
+    actors, critic = il_td3_networks()
+    with torch.no_grad():
+        next(iter([*actors, critic][network].parameters()))[0].fill_(float("nan"))
+    with pytest.raises(ValueError, match="non-finite weights"):
+        export_policy(tmp_path / "p.pt", algorithm="il-td3", actors=actors, critic=critic, network=SMALL)
+    assert not (tmp_path / "p.pt").exists()
+
+
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_random_policy_of_every_algorithm_loads_with_its_metadata(tmp_path, algorithm):
     path = export_random_policy(tmp_path / f"{algorithm}.pt", algorithm=algorithm, history=4)

@@ -119,6 +119,20 @@ def mismatched_model(model: Path, out: Path) -> Path:
     return out
 
 
+def nan_model(model: Path, out: Path) -> Path:
+    """The same file with NaN weights, as a diverged training would leave them (``iltd3 export`` refuses that,
+    so the module is edited directly; written without the numpy step, it is fused at load)."""
+    import torch
+
+    extra = {"metadata.json": ""}
+    module = torch.jit.load(str(model), _extra_files=extra)
+    with torch.no_grad():
+        for parameter in module.parameters():
+            parameter.fill_(float("nan"))
+    torch.jit.save(module, str(out), _extra_files=extra)
+    return out
+
+
 def test_bad_model_refuses_to_start_with_one_clear_line(launch, model, tmp_path):
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a model at all")
@@ -129,6 +143,7 @@ def test_bad_model_refuses_to_start_with_one_clear_line(launch, model, tmp_path)
         garbage: "not an exported model",
         truncated: "not an exported model",
         mismatched_model(model, tmp_path / "mismatched.pt"): "built for 38 inputs, the observation it describes has 42",
+        nan_model(model, tmp_path / "nan.pt"): "model returns non-finite commands",
     }
     assert not zipfile.is_zipfile(truncated)
     procs = {path: launch([*executable("navigator"), "--ros-args", "-p", f"model_path:={path}"])
