@@ -456,7 +456,8 @@ def _timeline(streams: Streams, options: ExtractOptions, report: Report, name: s
 
 
 def _interpolate_odom(t: np.ndarray, odom: np.ndarray, max_gap: float) -> tuple[np.ndarray, np.ndarray]:
-    """Poses (len(t), 3) interpolated at ``t`` and a mask of the scans odometry covers."""
+    """Poses (len(t), 3) interpolated at ``t`` and a mask of the scans odometry covers: within its span, between
+    samples at most ``max_gap`` apart or at a sample's time (its pose is known then, however long the gap)."""
     if len(odom) < 2:
         return np.zeros((len(t), 3)), np.zeros(len(t), dtype=bool)
     order = np.argsort(odom[:, 0], kind="stable")
@@ -464,7 +465,7 @@ def _interpolate_odom(t: np.ndarray, odom: np.ndarray, max_gap: float) -> tuple[
     yaw = np.unwrap(oyaw)
     right = np.clip(np.searchsorted(ot, t), 1, len(ot) - 1)
     gap = ot[right] - ot[right - 1]
-    ok = (t >= ot[0]) & (t <= ot[-1]) & (gap <= max_gap)
+    ok = (t >= ot[0]) & (t <= ot[-1]) & ((gap <= max_gap) | (t == ot[right]) | (t == ot[right - 1]))
     poses = np.stack([np.interp(t, ot, ox), np.interp(t, ot, oy), np.interp(t, ot, yaw)], axis=-1)
     poses[:, 2] = wrap_angle(poses[:, 2])
     return poses, ok

@@ -195,6 +195,11 @@ def test_scans_in_an_odometry_gap_are_dropped_and_split_the_episode(tmp_path: Pa
     np.testing.assert_allclose(bridged.poses, [drive(t) for t in bridged.times], atol=1e-9)  # linear motion
     exact = hand_made_bag(tmp_path / "exact", goal=(5.0, 0.0), odom_gap=(1.05, 1.5))  # odometry at 1.0 s, 1.5 s
     assert len(extract_bag(exact)[0]) == 40, "a gap of max_odom_gap (0.5 s, exact in floats here) is bridged"
+    at_sample = [("/scan", "sensor_msgs/msg/LaserScan", int(t * S), make_scan(int(t * S), np.full(BEAMS, 2.0),
+                                                                               -math.pi, INCREMENT)[1])
+                 for t in (0.9, 1.5)]  # scans at the times of the odometry samples either side of the gap
+    data, _ = extract_bag(hand_made_bag(tmp_path / "at", goal=(5.0, 0.0), odom_gap=(1.0, 1.5), extra=at_sample))
+    assert 0.9 in data.times and 1.5 in data.times and len(data) == 36, "its pose is known at a sample's time"
 
 
 def test_hindsight_goal_is_where_the_drive_ended_and_segments_cut_episodes(tmp_path: Path) -> None:
