@@ -243,6 +243,129 @@ def test_episodes_report_outcomes_and_reset_to_given_runs(launch, probe, open_wo
     assert "no run 7" in log and "/sim/reset ignored" in log
 
 
+def twist_of(v: float, w: float) -> Twist:
+    twist = Twist()
+    twist.linear.x, twist.angular.z = v, w
+    return twist
+
+
+def test_non_finite_cmd_vel_stops_the_robot_and_the_sim_goes_on(launch, probe, open_world):
+    """A NaN or inf in either component is a stop command (both zero), not a held or clipped one: with
+    cmd_vel_timeout 0 (never) only the stop itself can halt the robot."""
+    sim = start_sim(launch, f"world={open_world}", "speed_up=2.0", "beams=90", "cmd_vel_timeout=0.0")
+    odoms = collect(probe, Odometry, "/odom")
+    cmd = probe.create_publisher(Twist, "/cmd_vel", 10)
+    assert wait_for(lambda: cmd.get_subscription_count() >= 1 and odoms, timeout=20.0, spin=spin(probe)), alive(sim)
+
+    def twist_now() -> tuple[float, float]:
+        t = odoms[-1][1].twist.twist
+        return t.linear.x, t.angular.z
+
+    def stop_with(bad: Twist) -> int:
+        """Drive, send ``bad`` once (a held (0.3, 0.5) would drive on for ever); the index of the first stopped
+        odometry, after five more steps have come."""
+        moving = twist_of(0.3, 0.5)
+        assert wait_for(lambda: (cmd.publish(moving), twist_now() == pytest.approx((0.3, 0.5)))[1],
+                        timeout=10.0, spin=spin(probe)), alive(sim)
+        cmd.publish(bad)
+        assert wait_for(lambda: twist_now() == (0.0, 0.0), timeout=5.0, spin=spin(probe)), twist_now()
+        stopped = len(odoms) - 1
+        assert wait_for(lambda: len(odoms) >= stopped + 6, timeout=5.0, spin=spin(probe)), alive(sim)
+        return stopped
+
+    for v, w in [(math.nan, 0.5), (0.3, math.inf), (-math.inf, math.nan)]:
+        stopped = stop_with(twist_of(v, w))
+        still = [pose_of(m) for _, m in odoms[stopped:]]
+        assert all(np.isfinite(p).all() for p in still) and all(np.array_equal(p, still[0]) for p in still)
+        assert all(twist == (0.0, 0.0) for twist in
+                   ((m.twist.twist.linear.x, m.twist.twist.angular.z) for _, m in odoms[stopped:]))
+    assert alive(sim)
+
+
+@pytest.mark.parametrize("timeout", [2.0, 0.0])  # 0: commands never time out (held until the reset cleared them)
+def test_a_reset_starts_the_robot_at_rest_whatever_was_commanded_before(launch, probe, open_world, timeout):
+    """README: a reset teleports the robot; it starts at rest and ignores the command in effect before it."""
+    sim = start_sim(launch, f"world={open_world}", "speed_up=1.0", "beams=90", f"cmd_vel_timeout={timeout}")
+    odoms = collect(probe, Odometry, "/odom")
+    episodes = collect(probe, String, "/sim/episode", LATCHED)
+    cmd = probe.create_publisher(Twist, "/cmd_vel", 10)
+    reset = probe.create_publisher(String, "/sim/reset", 10)
+    assert wait_for(lambda: episodes and odoms and reset.get_subscription_count() >= 1
+                    and cmd.get_subscription_count() >= 1, timeout=20.0, spin=spin(probe)), alive(sim)
+    forward = twist_of(0.5, 0.0)
+    assert wait_for(lambda: (cmd.publish(forward), odoms[-1][1].twist.twist.linear.x == 0.5)[1], timeout=10.0,
+                    spin=spin(probe)), alive(sim)
+    # Two more steps without commands, so none is still on its way when the reset goes out; the last one is still
+    # in effect (0.2 s old, well within cmd_vel_timeout) and drives the robot.
+    count = len(odoms)
+    assert wait_for(lambda: len(odoms) >= count + 2, timeout=5.0, spin=spin(probe))
+    assert odoms[-1][1].twist.twist.linear.x == 0.5
+    start = [5.0, 5.0, math.pi / 2]
+    reset.publish(String(data=json.dumps({"start": start, "goal": [5.0, 8.0]})))
+    assert wait_for(lambda: len(episodes) >= 2, timeout=10.0, spin=spin(probe)), alive(sim)
+    began = json.loads(episodes[-1][1].data)["stamp"]
+    assert wait_for(lambda: seconds(odoms[-1][1].header.stamp) >= began + 1.0, timeout=10.0, spin=spin(probe))
+    after = [m for _, m in odoms if seconds(m.header.stamp) > began]
+    assert len(after) >= 8
+    for m in after:  # no further command came: the robot stands where it was put
+        assert np.allclose(pose_of(m), start, atol=1e-9) and m.twist.twist.linear.x == 0.0
+
+
+@pytest.mark.parametrize("drift", [0.0, 0.2])
+def test_odom_drift_scales_odometry_per_episode_and_without_it_odom_is_the_true_pose(launch, probe, open_world,
+                                                                                     drift):
+    """/odom integrates the true twist times 1 + drift * N(0, 1), drawn per episode for v and w; the true pose is
+    the outcome's final_pose. With odom_drift 0 the two agree exactly."""
+    v, w, rate = 0.3, 0.5, 10.0
+    sim = start_sim(launch, f"world={open_world}", f"scan_rate={rate}", "speed_up=2.0", "beams=90",
+                    "time_limit=1.5", f"odom_drift={drift}", "seed=3")
+    odoms = collect(probe, Odometry, "/odom")
+    outcomes = collect(probe, String, "/sim/outcome")
+    cmd = probe.create_publisher(Twist, "/cmd_vel", 10)
+    reset = probe.create_publisher(String, "/sim/reset", 10)
+    assert wait_for(lambda: odoms and reset.get_subscription_count() >= 1 and cmd.get_subscription_count() >= 1,
+                    timeout=20.0, spin=spin(probe)), alive(sim)
+    start = np.array([10.0, 10.0, 0.0])
+
+    def drive_to_the_end() -> dict:
+        """Drive at (v, w) until the episode times out; its outcome report, once /odom has gone past its end."""
+        seen = len(outcomes)
+        assert wait_for(lambda: (cmd.publish(twist_of(v, w)), len(outcomes) > seen)[1], timeout=20.0,
+                        spin=spin(probe)), alive(sim)
+        report = json.loads(outcomes[-1][1].data)
+        assert report["outcome"] == "timeout"
+        assert wait_for(lambda: seconds(odoms[-1][1].header.stamp) > report["stamp"], timeout=5.0, spin=spin(probe))
+        return report
+
+    ratios = []
+    for _ in range(2):  # the first episode may time out before this probe hears its outcome: reset to run 0
+        reset.publish(String(data='{"run": 0}'))
+        report = drive_to_the_end()
+        began = report["stamp"] - report["time_s"]  # the reset; the odometry after it is this episode's
+        episode = [m for _, m in odoms if began + 0.5 / rate < seconds(m.header.stamp) <= report["stamp"] + 1e-6]
+        assert len(episode) == round(report["time_s"] * rate)
+        twists = {(m.twist.twist.linear.x, m.twist.twist.angular.z) for m in episode} - {(0.0, 0.0)}
+        assert len(twists) == 1, twists  # one error for the whole episode
+        (odom_v, odom_w), = twists
+        ratios.append((odom_v / v, odom_w / w))
+        steps = sum(m.twist.twist.linear.x != 0.0 for m in episode)
+        assert steps >= 10
+        # Every moving step is one exact arc: at (v, w) for the true pose, at the odometry's twist for /odom.
+        true_end = integrate_pose(start, np.float64(v), np.float64(w), steps / rate)
+        odom_end = integrate_pose(start, np.float64(odom_v), np.float64(odom_w), steps / rate)
+        assert np.allclose(report["final_pose"], true_end, atol=1e-6)
+        assert np.allclose(pose_of(episode[-1]), odom_end, atol=1e-6)
+        if drift == 0.0:
+            assert ratios[-1] == (1.0, 1.0)
+            assert np.allclose(pose_of(episode[-1]), report["final_pose"], atol=1e-9)
+        else:
+            assert all(0.0 < abs(r - 1.0) < 5 * drift for r in ratios[-1]) and ratios[-1][0] != ratios[-1][1]
+            assert np.hypot(*(pose_of(episode[-1])[:2] - report["final_pose"][:2])) > 1e-3
+    if drift:
+        assert ratios[0] != ratios[1]  # drawn again for the next episode
+    assert alive(sim)
+
+
 @pytest.mark.parametrize(("params", "message"), [
     (["world=nowhere"], "unknown world"),
     (["speed_up=0.0"], "speed_up must be > 0"),

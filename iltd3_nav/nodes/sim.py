@@ -240,7 +240,8 @@ class SimNode(ConfiguredNode):
         self.run_index = index
         self.current = run
         self.done = False
-        self.command_time = -math.inf  # a teleported robot starts at rest, waiting for a fresh command
+        # a teleported robot starts at rest, waiting for a fresh command (cmd_vel_timeout 0 holds commands forever)
+        self.command, self.command_time = (0.0, 0.0), -math.inf
         self.min_clearance = float(self.env.clearance()[0])
         # The goal goes out at the next tick, after the odometry of the new start: a navigator that got the
         # goal first could judge it against the previous episode's last pose (e.g. "reached" at once).
