@@ -156,6 +156,21 @@ def test_bad_model_refuses_to_start_with_one_clear_line(launch, model, tmp_path)
         assert str(path) in lines[0] and reason in lines[0] and "Traceback" not in out
 
 
+def test_a_parameter_of_the_wrong_type_refuses_to_start_with_one_line(launch, model):
+    """A string or a bool for a float parameter is refused before anything runs, as one line, status 1 (an
+    integer for a float is fine: test_integers_pass_for_float_parameters)."""
+    cases = {"goal_x:=abc": "parameter goal_x='abc' must be a float",
+             "stale_timeout:=true": "parameter stale_timeout=True must be a float"}
+    procs = {param: launch([*executable("navigator"), "--ros-args", "-p", f"model_path:={model}", "-p", param])
+             for param in cases}
+    for param, reason in cases.items():
+        out, _ = procs[param].communicate(timeout=60)
+        lines = out.strip().splitlines()
+        assert procs[param].returncode == 1, out
+        assert len(lines) == 1 and "Traceback" not in out, out
+        assert lines[0].startswith("[FATAL]") and lines[0].endswith(f"[navigator]: cannot start: {reason}"), out
+
+
 # --- over real DDS --------------------------------------------------------------------------------------
 
 class Rig:
@@ -651,6 +666,147 @@ def test_a_non_finite_goal_is_refused_and_a_cancel_stops_at_once(ros_env, model,
         assert recorder.sent[-1].linear.x == 0.0 and node.supervisor.goal is None  # now, not at the next tick
     finally:
         node.destroy_node()
+        rclpy.shutdown()
+
+
+def set_clock(node: NavigatorNode, nanoseconds: int) -> None:
+    """What a /clock message does to a use_sim_time node; integer nanoseconds keep the ages exact."""
+    node.get_clock().set_ros_time_override(Time(nanoseconds=nanoseconds))
+
+
+T0 = 10_000_000_000  # ns on the sim clock
+TIMEOUT_NS = int(STALE_TIMEOUT * 1e9)
+
+
+def full_ahead(*args, **kwargs) -> tuple[float, float]:
+    return 0.4, 0.0
+
+
+def test_an_input_exactly_stale_timeout_old_is_fresh_and_one_nanosecond_more_is_stale(navigator):
+    """"Older than stale_timeout" stops the robot: an age equal to it still passes (safety: age > timeout), for
+    the scan (judged by the watchdog) and the odometry (judged on the next scan) alike."""
+    node, recorder = navigator(goal_x=50.0, goal_y=0.0, use_sim_time=True, stale_timeout=STALE_TIMEOUT)
+    node.policy.act = full_ahead
+    set_clock(node, T0)
+    node.on_odom(odom_message())
+    node.on_scan(scan_message())
+    assert node.supervisor.status()["state"] == "navigating" and recorder.sent[-1].linear.x == 0.4
+
+    set_clock(node, T0 + TIMEOUT_NS)  # the scan exactly stale_timeout old, the odometry fresh
+    node.on_odom(odom_message())
+    node.on_watchdog()
+    assert node.supervisor.status()["state"] == "navigating" and len(recorder.sent) == 1  # no stop sent
+    set_clock(node, T0 + TIMEOUT_NS + 1)
+    node.on_watchdog()
+    assert node.supervisor.status()["detail"] == "no scan for more than 0.5 s" and recorder.sent[-1].linear.x == 0.0
+
+    t1 = T0 + 2 * TIMEOUT_NS  # odometry, then scans until it is exactly stale_timeout old, then 1 ns older
+    set_clock(node, t1)
+    node.on_odom(odom_message())
+    for now in (t1, t1 + TIMEOUT_NS):
+        set_clock(node, now)
+        node.on_scan(scan_message())
+        assert node.supervisor.status()["state"] == "navigating" and recorder.sent[-1].linear.x == 0.4
+    set_clock(node, t1 + TIMEOUT_NS + 1)
+    node.on_scan(scan_message())
+    assert node.supervisor.status()["detail"] == "no odometry for more than 0.5 s"
+    assert recorder.sent[-1].linear.x == 0.0
+
+
+def test_period_mode_stops_on_a_scan_stale_by_its_receive_time(navigator):
+    """In period mode each tick decides on the latest scan, however old: its age counts from when it arrived,
+    not from the tick that reuses it, so a lidar that went silent stops the robot there too."""
+    node, recorder = navigator(goal_x=50.0, goal_y=0.0, control_mode="period", use_sim_time=True,
+                               stale_timeout=STALE_TIMEOUT)
+    node.policy.act = full_ahead
+    tenth = TIMEOUT_NS // 5  # 0.1 s
+    set_clock(node, T0)
+    node.on_odom(odom_message())
+    node.on_scan(scan_message())
+    assert recorder.sent == []  # period mode: scans do not decide, ticks do
+    for tick in (1, 2, 3):
+        set_clock(node, T0 + tick * tenth)
+        node.on_odom(odom_message())  # odometry stays fresh; the lidar is silent after T0
+        node.on_control_timer()
+        assert node.supervisor.status()["state"] == "navigating" and recorder.sent[-1].linear.x == 0.4
+    set_clock(node, T0 + 6 * tenth)  # the scan is 0.6 s old, the odometry 0.3 s
+    node.on_control_timer()
+    assert node.supervisor.status()["detail"] == "no scan for more than 0.5 s"
+    assert recorder.sent[-1].linear.x == 0.0 and recorder.sent[-1].angular.z == 0.0
+    set_clock(node, T0 + 7 * tenth)
+    node.on_control_timer()  # ticks go on sending stops while the scan stays stale
+    assert recorder.sent[-1].linear.x == 0.0 and len(recorder.sent) == 5
+    node.on_odom(odom_message())
+    node.on_scan(scan_message())  # the lidar is back
+    set_clock(node, T0 + 8 * tenth)
+    node.on_control_timer()
+    assert node.supervisor.status()["state"] == "navigating" and recorder.sent[-1].linear.x == 0.4
+
+
+def test_best_effort_odometry_reaches_the_navigator(navigator):
+    """Odometry published with the sensor-data profile (best effort, as many drivers do) is received: a reliable
+    subscription would never match such a publisher. Over DDS, within this process."""
+    node, _ = navigator(goal_x=3.0, goal_y=0.0)
+    driver = rclpy.create_node("best_effort_odometry")
+    try:
+        odom_pub = driver.create_publisher(Odometry, "/odom", qos_profile_sensor_data)
+
+        def publish_and_spin() -> None:
+            odom_pub.publish(odom_message(x=1.0))
+            rclpy.spin_once(node, timeout_sec=0.05)
+
+        assert wait_for(lambda: node.supervisor.distance is not None, 10.0, publish_and_spin)
+    finally:
+        driver.destroy_node()
+    assert node.supervisor.distance == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("frame", [None, "base_footprint"], ids=["default-frame", "cmd_vel_frame_id"])
+def test_stamped_commands_carry_the_command_frame_and_the_node_clock(navigator, frame):
+    """cmd_vel_stamped: header.frame_id is cmd_vel_frame_id (base_link by default), header.stamp the node clock's
+    time of sending (ROS time under use_sim_time)."""
+    params = {} if frame is None else {"cmd_vel_frame_id": frame}
+    node, recorder = navigator(goal_x=50.0, goal_y=0.0, cmd_vel_stamped=True, use_sim_time=True, **params)
+    node.policy.act = lambda *args, **kwargs: (0.4, 0.2)
+    set_clock(node, 12_250_000_000)
+    node.on_odom(odom_message())
+    node.on_scan(scan_message())
+    set_clock(node, 13_000_000_007)
+    node.on_cancel(Empty())  # the stop goes out at once
+    assert all(isinstance(m, TwistStamped) for m in recorder.sent) and len(recorder.sent) == 2
+    assert [m.header.frame_id for m in recorder.sent] == [frame or "base_link"] * 2
+    assert [(m.header.stamp.sec, m.header.stamp.nanosec) for m in recorder.sent] == [(12, 250_000_000), (13, 7)]
+    assert [(m.twist.linear.x, m.twist.angular.z) for m in recorder.sent] == [(0.4, 0.2), (0.0, 0.0)]
+
+
+def test_status_goes_out_once_per_state_change_not_once_per_scan(navigator):
+    """Besides the 2 Hz heartbeat (a timer, not run here), one status message on each state change, carrying
+    the new state."""
+    node, _ = navigator(goal_x=50.0, goal_y=0.0)
+    node.status_pub = statuses = Recorder()
+    node.policy.act = full_ahead
+    blocked, open_ = scan_message(distance=0.25), scan_message()  # 0.25 m: inside the stop distance
+    for scan in [open_] * 5 + [blocked] * 5 + [open_] * 5:
+        node.on_odom(odom_message())
+        node.on_scan(scan)
+    node.on_cancel(Empty())
+    node.on_watchdog()  # idle: nothing new
+    assert [json.loads(m.data)["state"] for m in statuses.sent] == ["navigating", "blocked", "navigating", "idle"]
+
+
+def test_integers_pass_for_float_parameters(ros_env, model, one_torch_thread):
+    """goal_x:=2 on the command line is an integer parameter; the node takes it as 2.0."""
+    rclpy.init()
+    try:
+        node = NavigatorNode(cli_args=["--ros-args", "-p", "goal_x:=2", "-p", "goal_y:=-1", "-p", "stale_timeout:=1"],
+                             parameter_overrides=[Parameter("model_path", value=str(model))])
+        try:
+            assert node.get_parameter("goal_x").type_ == Parameter.Type.INTEGER  # as given
+            assert node.supervisor.goal == (2.0, -1.0) and all(type(c) is float for c in node.supervisor.goal)
+            assert node.supervisor.config.stale_timeout == 1.0
+        finally:
+            node.destroy_node()
+    finally:
         rclpy.shutdown()
 
 
