@@ -12,7 +12,7 @@ import yaml
 from conftest import executable, wait_for
 from mcap.reader import make_reader
 
-from iltd3_nav.bagio import read_mcap
+from iltd3_nav.bagio import BagError, read_mcap
 
 pytestmark = pytest.mark.ros
 
@@ -221,6 +221,107 @@ def test_a_disk_full_while_closing_is_one_error_line_and_status_1(tmp_path, laun
     assert "cannot write" in output and "Traceback" not in output, output
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert info["message_count"] == 20
+
+
+def recorded_strings(path: Path) -> list[tuple[int, str]]:
+    """(log time ns, text) of each std_msgs/String in an MCAP file so far (flushed chunks; none yet: [])."""
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import String
+
+    try:
+        contents = read_mcap(path)
+    except BagError:  # not created, or nothing written yet
+        return []
+    return [(m.log_time, deserialize_message(m.data, String).data) for m in contents.messages]
+
+
+def test_mixed_qos_publishers_are_both_recorded_best_effort(tmp_path, launch, node) -> None:
+    """One reliable and one best-effort publisher on a topic: the recorder subscribes best effort (a reliable
+    subscription would leave the best-effort publisher unmatched), records both, and metadata.yaml lists both
+    offered profiles."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    reliable = string_publisher(node)
+    best_effort = node.create_publisher(String, "/episode",
+                                        QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+    bag = tmp_path / "mixed"
+    recorder = start_recorder(launch, bag, "-p", "topics:=[/episode]", "-p", "flush_period:=0.1")
+    assert wait_for(lambda: reliable.get_subscription_count() > 0 and best_effort.get_subscription_count() > 0,
+                    15.0, spin(node)), recorder.poll()
+    (subscription,) = node.get_subscriptions_info_by_topic("/episode")
+    assert subscription.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+
+    def both_recorded() -> bool:
+        reliable.publish(String(data="reliable"))
+        best_effort.publish(String(data="best effort"))
+        return {"reliable", "best effort"} <= {text for _, text in recorded_strings(bag / "mixed_0.mcap")}
+
+    assert wait_for(both_recorded, 15.0, spin(node))
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=15) == 0
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    (topic,) = info["topics_with_message_count"]
+    offered = topic["topic_metadata"]["offered_qos_profiles"]
+    assert sorted(p["reliability"] for p in offered) == ["best_effort", "reliable"]
+    assert topic["message_count"] == len(recorded_strings(bag / "mixed_0.mcap"))
+
+
+def test_a_latched_message_published_before_the_recorder_started_is_recorded(tmp_path, launch, node) -> None:
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    latched = node.create_publisher(String, "/episode", QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    latched.publish(String(data="start"))  # nobody listens yet
+    bag = tmp_path / "latched"
+    recorder = start_recorder(launch, bag, "-p", "topics:=[/episode]", "-p", "flush_period:=0.1")
+    assert wait_for(lambda: recorded_strings(bag / "latched_0.mcap"), 15.0, spin(node)), recorder.poll()
+    (subscription,) = node.get_subscriptions_info_by_topic("/episode")
+    assert subscription.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=15) == 0
+    assert [text for _, text in recorded_strings(bag / "latched_0.mcap")] == ["start"]
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    (topic,) = info["topics_with_message_count"]
+    assert topic["topic_metadata"]["offered_qos_profiles"][0]["durability"] == "transient_local"
+
+
+def test_with_use_sim_time_messages_are_logged_at_the_clock_time(tmp_path, launch, node) -> None:
+    """use_sim_time:=true: each message's log time is /clock's time when it arrived, not the wall clock."""
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+
+    from iltd3_nav.nodes.common import time_msg
+
+    first, second = 1_000_250_000_000, 2_000_500_000_000  # ns of simulated time, far from the wall clock's
+    clock = node.create_publisher(Clock, "/clock", 10)
+    episode = string_publisher(node)
+    bag = tmp_path / "sim_time"
+    recorder = start_recorder(launch, bag, "-p", "topics:=[/episode]", "-p", "flush_period:=0.1",
+                              "-p", "use_sim_time:=true")
+    # The recorder's /clock subscription exists from its start; /episode is subscribed once discovered, by which
+    # time it has had the first clock.
+    assert wait_for(lambda: (clock.publish(Clock(clock=time_msg(first))),
+                             clock.get_subscription_count() > 0 and episode.get_subscription_count() > 0)[1],
+                    15.0, spin(node)), recorder.poll()
+    for _ in range(5):
+        clock.publish(Clock(clock=time_msg(first)))
+    sent = published_strings(node, episode, ["a"] * 5, recorder)
+    assert wait_for(lambda: len(recorded_strings(bag / "sim_time_0.mcap")) == len(sent), 15.0, spin(node))
+
+    def clock_moved_on() -> bool:  # the recorder follows /clock when it changes
+        clock.publish(Clock(clock=time_msg(second)))
+        episode.publish(String(data="b"))
+        recorded = recorded_strings(bag / "sim_time_0.mcap")
+        return recorded[-1] == (second, "b")
+
+    assert wait_for(clock_moved_on, 15.0, spin(node))
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=15) == 0
+    recorded = recorded_strings(bag / "sim_time_0.mcap")
+    assert recorded[:5] == [(first, "a")] * 5
+    assert {t for t, _ in recorded[5:]} <= {first, second}  # never the wall clock (about 1.8e18 ns now)
 
 
 def test_a_publisher_without_a_type_hash_gets_none_in_the_metadata() -> None:
