@@ -1,7 +1,8 @@
 """``ros2 run iltd3_nav recorder``: record teleop demonstrations to a rosbag2 MCAP bag.
 
 A thin adapter over ``iltd3_nav.bagio.BagWriter``: it discovers the wanted topics, subscribes raw with a QoS
-compatible with every publisher (as ``ros2 bag record`` does), and writes the CDR bytes as received, stamped
+compatible with every publisher it has then (as ``ros2 bag record`` does; one that joins later with a QoS the
+subscription cannot match, best effort after reliable, stays unrecorded), and writes the CDR bytes as received, stamped
 with the node clock (``use_sim_time:=true`` records simulation time from /clock).
 
 Episodes: the bag keeps ``/goal_pose`` (a goal starts a demonstration, the next goal ends it) and
