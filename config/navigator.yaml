@@ -20,7 +20,7 @@ navigator:
     # true: TwistStamped (Jazzy's diff_drive_controller, TurtleBot 3 on Jazzy).
     # false: Twist (Nav2 Jazzy default, teleop_twist_keyboard). Check with `ros2 topic info -v /cmd_vel`.
     cmd_vel_stamped: false
-    cmd_vel_frame_id: base_link  # header.frame_id of stamped commands
+    cmd_vel_frame_id: base_link  # header.frame_id of stamped commands and of ~/sectors (the base frame)
 
     # Goals are positions in the odometry frame (mapless; no tf2). A goal in another frame is refused
     # with a log line unless trust_goal_frame is true (only when that frame coincides with odom, e.g. a sim).

@@ -532,6 +532,11 @@ class NavigationPolicy:
         if self.recovery is not None:
             self.recovery.reset()
 
+    @property
+    def last_observation(self) -> np.ndarray | None:
+        """The normalised observation of the last decision (a new array each decision); None since ``reset``."""
+        return self._last_obs
+
     def _crossed(self, stamp: float) -> int:
         """How many period boundaries ``stamp`` crosses (0: still inside the open step); restarts if needed."""
         if self._step < 0 or stamp < self._opened_at - self.period:

@@ -36,6 +36,7 @@ from std_msgs.msg import Empty, String  # noqa: E402
 from iltd3_nav.export import export_random_policy  # noqa: E402
 from iltd3_nav.nodes.common import StartupError  # noqa: E402
 from iltd3_nav.nodes.navigator import PARAMETERS, NavigatorNode, history_time, main  # noqa: E402
+from iltd3_nav.perception import abstract_scan, sector_centers  # noqa: E402
 
 LIMITS = (0.0, 0.5, 1.0)  # v_min, v_max, w_max of export_random_policy's models
 STALE_TIMEOUT = 0.5
@@ -189,6 +190,8 @@ class Rig:
         self.node.create_subscription(cmd_type, "/cmd_vel", self._on_cmd, 10)
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(String, "/navigator/status", self._on_status, latched)
+        self.sectors: list[LaserScan] = []
+        self.node.create_subscription(LaserScan, "/navigator/sectors", self.sectors.append, 10)  # as RViz does
         self.scan = scan_message()
         self.playing, self.last_scan = True, -math.inf
 
@@ -260,6 +263,8 @@ def test_scans_in_commands_out_then_stale_input_stops_and_recovers(launch, rig, 
     assert rig.until(lambda: len(rig.commands) >= 20 and rig.state() == "navigating"), rig.status
     assert all(within_limits(v, w) for _, v, w in rig.commands)
     assert rig.status[-1]["distance"] == pytest.approx(3.0, abs=0.01)
+    assert rig.until(lambda: rig.sectors), "what the policy saw, over DDS to a reliable subscriber"
+    assert rig.sectors[-1].header.frame_id == "base_link" and list(rig.sectors[-1].ranges) == [3.0] * 36
 
     rig.playing = False  # the lidar and odometry go silent
     stopped_at = rig.last_scan
@@ -808,6 +813,35 @@ def test_integers_pass_for_float_parameters(ros_env, model, one_torch_thread):
             node.destroy_node()
     finally:
         rclpy.shutdown()
+
+
+def test_sectors_show_what_the_policy_saw_while_someone_subscribes(navigator):
+    """~/sectors: one beam per sector at its centre bearing, the sector minima of the scan the policy decided on
+    (seen from the base centre, capped at the model's max range), in the base frame, stamped as the scan; nothing
+    without a subscriber, nor for a scan the policy never saw."""
+    node, _ = navigator(goal_x=50.0, goal_y=0.0, lidar_x_offset=0.1, cmd_vel_frame_id="base_footprint")
+    scan = scan_message(beams=720, distance=8.0)  # beyond the model's 5 m: capped
+    bearings = -math.pi + np.arange(720) * scan.angle_increment
+    np.asarray(scan.ranges)[np.abs(bearings - math.pi / 2) < 0.02] = 1.0  # a post 1 m to the lidar's left
+    scan.header.stamp.sec, scan.header.stamp.nanosec = 1234, 5678
+    node.sectors_pub = sent = Recorder()
+    node.sectors_pub.get_subscription_count = lambda: 0
+    node.on_odom(odom_message())
+    node.on_scan(scan)
+    assert sent.sent == [], "not built while nobody subscribes"
+    node.sectors_pub.get_subscription_count = lambda: 1
+    node.on_scan(scan)
+    node.on_scan(scan_message(distance=math.nan))  # refused: the policy is not asked, no sectors
+    (msg,) = sent.sent
+    assert msg.header.frame_id == "base_footprint" and (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1234, 5678)
+    assert len(msg.ranges) == 36 and msg.range_max == 5.0
+    np.testing.assert_allclose(msg.angle_min + np.arange(36) * msg.angle_increment, sector_centers(36), atol=1e-12)
+    expected = abstract_scan(np.asarray(scan.ranges), scan.angle_min, scan.angle_increment, scan.range_min,
+                             scan.range_max, max_range=5.0, lidar_x_offset=0.1)
+    np.testing.assert_allclose(msg.ranges, expected, rtol=1e-6)
+    post = int(np.argmin(expected))
+    assert abs(sector_centers(36)[post] - math.pi / 2) < math.radians(10) and 0.9 < expected[post] < 1.1
+    assert np.sum(expected == 5.0) >= 34, "the post's sector (and a neighbour it reaches into), the rest capped"
 
 
 # --- fuzz: the scan handler in-process ------------------------------------------------------------------

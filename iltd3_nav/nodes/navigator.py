@@ -12,6 +12,8 @@ Topics (names are parameters; remaps work too):
   in   ~/cancel     std_msgs/Empty               cancel the goal (/navigator/cancel)
   out  /cmd_vel     geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``
   out  ~/status     std_msgs/String              JSON {"state", "distance", "detail"}, latched (transient local)
+  out  ~/sectors    sensor_msgs/LaserScan        what the policy saw: its sector minima, one beam per sector
+                                                 (base frame); built only while someone subscribes (RViz)
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ PARAMETERS = (
     Param("goal_topic", "/goal_pose", "geometry_msgs/PoseStamped goals (RViz 2D Goal Pose); empty frame_id cancels"),
     Param("cmd_vel_topic", "/cmd_vel", "velocity command output"),
     Param("cmd_vel_stamped", False, "publish TwistStamped (Jazzy diff_drive_controller, TurtleBot 3) instead of Twist"),
-    Param("cmd_vel_frame_id", "base_link", "header.frame_id of stamped commands"),
+    Param("cmd_vel_frame_id", "base_link", "header.frame_id of stamped commands and of ~/sectors (the base frame)"),
     Param("odom_frame", "odom", "the frame goals must be in (mapless: the odometry frame; no tf2)"),
     Param("trust_goal_frame", False, "accept goals in any frame as odometry coordinates (only if the frames coincide)"),
     Param("goal_x", math.nan, "start-up goal x (m, odometry frame); NaN: wait for /goal_pose"),
@@ -183,6 +185,7 @@ class NavigatorNode(ConfiguredNode):
         self.cmd_pub = self.create_publisher(TwistStamped if self.stamped else Twist, get("cmd_vel_topic"), 10)
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.status_pub = self.create_publisher(String, "~/status", latched)
+        self.sectors_pub = self.create_publisher(LaserScan, "~/sectors", 10)
         self.create_subscription(LaserScan, get("scan_topic"), self.on_scan, qos_profile_sensor_data)
         self.create_subscription(Odometry, get("odom_topic"), self.on_odom, qos_profile_sensor_data)
         self.create_subscription(PoseStamped, get("goal_topic"), self.on_goal, 10)
@@ -277,9 +280,24 @@ class NavigatorNode(ConfiguredNode):
         """Decide at ``now`` on a scan that arrived at ``received`` (the same in scan mode)."""
         ranges = np.frombuffer(msg.ranges, dtype=np.float32) if len(msg.ranges) else np.zeros(0, np.float32)
         geometry = (msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max)
+        seen = self.policy.last_observation
         decision = self.supervisor.drive(now, ranges, geometry, self.policy, self.policy_stamp(msg, received),
                                          lidar_x_offset=self.lidar_x_offset, **self.scan_options)
         self.send(decision)
+        if self.policy.last_observation is not seen and self.sectors_pub.get_subscription_count():
+            self.publish_sectors(msg)
+
+    def publish_sectors(self, scan: LaserScan) -> None:
+        """The policy's last observation as a LaserScan for RViz: each sector's minimum (m, from the base centre,
+        capped at the model's max range) at the sector's centre bearing, stamped as the scan it came from.
+        RViz hides the capped sectors (nothing within max range there)."""
+        spec = self.policy.spec
+        width = 2.0 * math.pi / spec.sectors
+        sectors = LaserScan(angle_min=-math.pi + width / 2, angle_max=math.pi - width / 2, angle_increment=width,
+                            range_min=0.0, range_max=spec.max_range)
+        sectors.ranges = (self.policy.last_observation[:spec.sectors] * spec.max_range).tolist()
+        sectors.header.stamp, sectors.header.frame_id = scan.header.stamp, self.cmd_frame
+        self.sectors_pub.publish(sectors)
 
     def policy_stamp(self, msg: LaserScan, received: float) -> float:
         """``history_time`` of this scan; the first fallback of each kind is logged (staleness is judged on
