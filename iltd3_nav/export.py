@@ -200,8 +200,13 @@ def main(argv: list[str]) -> int:
                     "metadata).")
     parser.add_argument("source", help="run folder written by `iltd3 train --out`, a checkpoint .pt file, or an "
                                        "exported model")
-    parser.add_argument("-o", "--output", required=True, help="model file to write, e.g. models/iltd3.pt")
+    parser.add_argument("-o", "--output", required=True, help="model file to write, e.g. models/my_policy.pt")
+    parser.add_argument("--force", action="store_true", help="replace an existing output file (e.g. the shipped "
+                                                             "models/iltd3.pt, which the demo and navigator load)")
     args = parser.parse_args(argv)
+    if Path(args.output).exists() and not args.force:
+        print(f"iltd3 export: {args.output} exists (use --force to replace it)", file=sys.stderr)
+        return 1
     try:
         export = export_model_file if is_exported_model(args.source) else export_checkpoint
         path = export(args.source, args.output)

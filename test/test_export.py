@@ -207,3 +207,17 @@ def test_export_refuses_what_is_not_a_training_checkpoint_in_one_line(tmp_path, 
     err = capsys.readouterr().err
     assert err.startswith(f"iltd3 export: {pickled_garbage}: not a readable checkpoint (UnpicklingError") \
         and err.count("\n") == 1, err
+
+
+def test_export_never_replaces_a_file_without_force(tmp_path, capsys):
+    """`-o models/iltd3.pt` copied from an example must not silently replace the shipped policy."""
+    from iltd3_nav.export import main as export_main
+
+    source = export_random_policy(tmp_path / "source.pt", seed=1)
+    existing = tmp_path / "existing.pt"
+    existing.write_bytes(b"keep me")
+    assert export_main([str(source), "-o", str(existing)]) == 1
+    assert capsys.readouterr().err == f"iltd3 export: {existing} exists (use --force to replace it)\n"
+    assert existing.read_bytes() == b"keep me"
+    assert export_main([str(source), "-o", str(existing), "--force"]) == 0
+    assert NavigationPolicy.load(existing).metadata == NavigationPolicy.load(source).metadata
