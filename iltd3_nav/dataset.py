@@ -202,6 +202,8 @@ class Streams:
     cmds: list[tuple[float, float, float, float]] = field(default_factory=list)
     goals: list[tuple[float, float, float, float]] = field(default_factory=list)
     marks: list[tuple[float, float, str]] = field(default_factory=list)
+    topics: set[tuple[str, str]] = field(default_factory=set)
+    """Every (topic, type) the bag has, used or not: a missing stream's warning names the candidates."""
 
 
 def _stamp(sec: int, nanosec: int) -> float:
@@ -290,6 +292,14 @@ def _mcap_files(path: Path) -> list[Path]:
     return sorted(path.glob("*.mcap"), key=lambda p: (len(p.stem), p.stem))  # name_2 before name_10
 
 
+def _missing_stream(path: str | os.PathLike, topics: set[tuple[str, str]], topic: str, types: tuple[str, ...],
+                    flag: str) -> str:
+    """The warning for a stream a bag lacks, naming its topics of the right type (a driver's own name for it)."""
+    candidates = sorted(name for name, msgtype in topics if msgtype in types and name != topic)
+    where = f"; the bag has them on {', '.join(candidates)} ({flag})" if candidates else ""
+    return f"{path}: no {' or '.join(types)} messages on {topic}{where}"
+
+
 def read_bag(path: str | os.PathLike, options: ExtractOptions, report: Report) -> Streams:
     """The scan, odom, command, goal and episode messages of one bag; warnings go to ``report``."""
     path = Path(path)
@@ -307,7 +317,8 @@ def read_bag(path: str | os.PathLike, options: ExtractOptions, report: Report) -
 
     try:
         with AnyReader([path], default_typestore=store) as reader:
-            connections = _usable(path, [(c.topic, c.msgtype) for c in reader.connections], roles, report)
+            connections = _usable(path, [(c.topic, c.msgtype) for c in reader.connections], roles, streams,
+                                  report)
             wanted = [c for c in reader.connections if (c.topic, c.msgtype) in connections]
             bad = 0
             for conn, stamp, raw in reader.messages(connections=wanted):
@@ -330,7 +341,7 @@ def _read_ros1_standard_types(path: Path, roles: dict, cause: Exception, report:
     store, streams = get_typestore(Stores.ROS1_NOETIC), Streams()
     try:
         with Reader(path) as reader:
-            usable = _usable(path, [(c.topic, c.msgtype) for c in reader.connections], roles, report)
+            usable = _usable(path, [(c.topic, c.msgtype) for c in reader.connections], roles, streams, report)
             wanted = [c for c in reader.connections if (c.topic, c.msgtype) in usable]
             for conn, stamp, raw in reader.messages(connections=wanted):
                 _add(streams, roles[conn.topic][0], stamp * 1e-9, store.deserialize_ros1(raw, conn.msgtype))
@@ -361,7 +372,7 @@ def _read_mcap_file(file: Path, roles: dict, store, streams: Streams, report: Re
         report.warnings.append(f"{file}: {contents.problem}; using the readable part")
     channels = {c.id: (c.topic, contents.schemas[c.schema_id].name if c.schema_id in contents.schemas else "")
                 for c in contents.channels.values() if c.message_encoding == "cdr"}
-    usable = _usable(file, list(set(channels.values())), roles, report)
+    usable = _usable(file, list(set(channels.values())), roles, streams, report)
     bad = 0
     for message in contents.messages:
         topic_type = channels.get(message.channel_id)
@@ -387,9 +398,13 @@ def _warn_undecodable(path: Path, count: int, report: Report) -> None:
         report.warnings.append(f"{path}: {count} undecodable messages skipped")
 
 
-def _usable(path: Path, topic_types: Iterable[tuple[str, str]], roles: dict, report: Report) -> set:
-    """Topics extraction can use; a known topic with an unexpected type is skipped with a warning."""
+def _usable(path: Path, topic_types: Iterable[tuple[str, str]], roles: dict, streams: Streams,
+            report: Report) -> set:
+    """Topics extraction can use; a known topic with an unexpected type is skipped with a warning. Every topic
+    goes to ``streams.topics``."""
     usable = set()
+    topic_types = list(topic_types)
+    streams.topics.update(topic_types)
     for topic, msgtype in topic_types:
         if topic not in roles:
             continue
@@ -648,8 +663,11 @@ def extract_bag(path: str | os.PathLike, options: ExtractOptions = ExtractOption
     timeline = _timeline(streams, options, report, name)
     t = timeline.scans
     report.scans += len(t)
-    if not len(t):
-        report.warnings.append(f"{path}: no {SCAN_TYPE} messages on {options.scan_topic}")
+    for rows, topic, types, flag in ((streams.scans, options.scan_topic, (SCAN_TYPE,), "--scan-topic"),
+                                     (streams.odom, options.odom_topic, (ODOM_TYPE,), "--odom-topic"),
+                                     (streams.cmds, options.cmd_topic, COMMAND_TYPES, "--cmd-topic")):
+        if not rows:
+            report.warnings.append(_missing_stream(path, streams.topics, topic, types, flag))
     order = np.argsort(t, kind="stable")
     t = t[order]
     poses, has_odom = _interpolate_odom(t, timeline.odom, options.max_odom_gap)
@@ -787,6 +805,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("bags", nargs="+", metavar="BAG", help="rosbag2 directory (MCAP/sqlite3), .mcap or ROS 1 .bag")
     p.add_argument("-o", "--output", required=True, help="output .npz")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no tqdm progress bar")
     for name in ("scan_topic", "odom_topic", "cmd_topic", "goal_topic", "episode_topic"):
         p.add_argument(f"--{name.replace('_', '-')}", default=getattr(d, name), help=f"{name.split('_')[0]} topic")
     p.add_argument("--sectors", type=int, default=d.spec.sectors, help="scan sectors (observation)")
@@ -857,7 +876,7 @@ def main(argv: list[str]) -> int:
             drop_stationary=args.drop_stationary, stationary_time=args.stationary_time,
             stationary_speed=args.stationary_speed, stationary_turn=args.stationary_turn,
             min_episode_steps=args.min_episode_steps, period=args.period, drop_outcomes=tuple(args.drop_outcomes))
-        dataset, report = extract(args.bags, options, progress=True)
+        dataset, report = extract(args.bags, options, progress=args.progress)
     except (DatasetError, ValueError) as err:
         print(f"iltd3 dataset: {err}", file=sys.stderr)
         return 1

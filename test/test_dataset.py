@@ -291,6 +291,22 @@ def test_unknown_and_mistyped_topics_are_skipped(tmp_path: Path) -> None:
     assert any("skipping /goal_pose" in w for w in report.warnings)
 
 
+def test_a_missing_stream_is_named_with_the_topics_of_its_type_the_bag_has(tmp_path: Path) -> None:
+    """A mistyped --odom-topic (or a driver's own name) drops every scan: the warning says which topic of that type
+    the bag has, and the flag that picks it."""
+    bag = hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0))
+    data, report = extract_bag(bag, ExtractOptions(odom_topic="/odometry", cmd_topic="/teleop/cmd_vel"))
+    assert len(data) == 0 and report.dropped == {"no odometry at scan time": 41}
+    assert report.warnings == [
+        f"{bag}: no nav_msgs/msg/Odometry messages on /odometry; the bag has them on /odom (--odom-topic)",
+        f"{bag}: no geometry_msgs/msg/Twist or geometry_msgs/msg/TwistStamped messages on /teleop/cmd_vel; the bag "
+        "has them on /cmd_vel (--cmd-topic)"]
+    _, report = extract_bag(bag, ExtractOptions(scan_topic="/base_scan"))
+    assert report.warnings == [f"{bag}: no sensor_msgs/msg/LaserScan messages on /base_scan; the bag has them on "
+                               "/scan (--scan-topic)"]
+    assert extract_bag(bag)[1].warnings == []
+
+
 def test_killed_recording_reads_its_flushed_part_with_a_warning(tmp_path: Path) -> None:
     bag = hand_made_bag(tmp_path / "bag")
     mcap = bag / "bag_0.mcap"
