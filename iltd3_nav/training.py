@@ -559,6 +559,9 @@ def main(argv: list[str]) -> int:
     if args.tensorboard and importlib.util.find_spec("tensorboard") is None:
         parser.error("TensorBoard logs need the tensorboard package (pip install tensorboard); or pass "
                      "--no-tensorboard for the CSV logs only")
+    if args.bags and (simulated := sorted(given & {"demo_steps", "execute_noise", "dagger_rounds", "teacher"})):
+        parser.error(f"{', '.join('--' + name.replace('_', '-') for name in simulated)}: the simulator's "
+                     "demonstrations, which --bags replaces (the bags are the demonstrations; no DAgger rounds)")
     if args.recovery and args.bags:
         parser.error("--recovery cannot be used with --bags: the rule must ride along while the demonstrations are "
                      "recorded, and a bag's pairs include its driver's own recoveries")

@@ -16,10 +16,10 @@ from iltd3_nav.training import main as train_main
 
 pytest.importorskip("iltd3_nav.sim.expert")
 
-TOY = ["--num-envs", "2", "--beams", "72", "--no-randomize", "--demo-steps", "30", "--bc-epochs", "2",
-       "--dagger-rounds", "1", "--learning-starts", "40", "--batch-size", "16", "--hidden", "16", "16",
-       "--lstm-hidden", "8", "--history", "3", "--switch-every", "2", "--no-progress", "--no-tensorboard",
-       "--seed", "1"]
+TOY_WITHOUT_DEMOS = ["--num-envs", "2", "--beams", "72", "--no-randomize", "--bc-epochs", "2",
+                     "--learning-starts", "40", "--batch-size", "16", "--hidden", "16", "16", "--lstm-hidden", "8",
+                     "--history", "3", "--switch-every", "2", "--no-progress", "--no-tensorboard", "--seed", "1"]
+TOY = [*TOY_WITHOUT_DEMOS, "--demo-steps", "30", "--dagger-rounds", "1"]
 
 
 def rows(run):
@@ -167,6 +167,16 @@ def test_recovery_labels_without_the_teachers_own_and_exports_the_rule(tmp_path,
         train_main(["--algo", "il", "--recovery", "--bags", "x.npz", "--out", str(tmp_path / "bags")])
 
 
+@pytest.mark.parametrize("flag", [["--dagger-rounds", "2"], ["--demo-steps", "100"], ["--teacher", "dwa"],
+                                  ["--execute-noise", "0.1"]])
+def test_simulator_demonstration_flags_are_refused_with_bags(tmp_path, capsys, flag):
+    """They would be recorded in config.json and silently do nothing."""
+    with pytest.raises(SystemExit):
+        train_main(["--algo", "il", "--bags", "x.npz", *flag, "--out", str(tmp_path / "run")])
+    assert f"{flag[0]}: the simulator's demonstrations, which --bags replaces" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
 BAG_TOY = ["--bc-epochs", "3", "--hidden", "16", "16", "--no-progress", "--no-tensorboard"]
 SHIPPED_BAG = Path(__file__).resolve().parents[1] / "bags" / "train-1-expert"
 
@@ -225,7 +235,7 @@ def test_bag_windows_stop_at_each_episode_start(tmp_path):
 def test_il_td3_clones_bags_then_trains_td3_in_the_simulator(tmp_path):
     run = tmp_path / "run"
     assert train_main(["--algo", "il-td3", "--bags", str(SHIPPED_BAG), "--episodes", "2", "--out", str(run),
-                       *TOY]) == 0
+                       *TOY_WITHOUT_DEMOS]) == 0
     demos = json.loads((run / "demonstrations.json").read_text())
     assert [r["driver"] for r in demos["rounds"]] == ["bags"], "bags replace the expert and its DAgger rounds"
     assert len(rows(run)) >= 2  # the TD3 phase ran episodes in the simulator after cloning the bag
