@@ -6,6 +6,7 @@ Subcommands are imported lazily so ``iltd3 --help`` and light commands do not pa
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import re
 import sys
@@ -73,7 +74,10 @@ def usage() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if not argv or argv[0] in ("-h", "--help"):
+    if not argv:  # a usage error, as argparse's are: status 2
+        print(usage(), file=sys.stderr)
+        return 2
+    if argv[0] in ("-h", "--help"):
         print(usage())
         return 0
     if argv[0] == "--version":
@@ -81,7 +85,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     name, rest = argv[0], argv[1:]
     if name not in SUBCOMMANDS:
-        print(f"iltd3: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        close = difflib.get_close_matches(name, SUBCOMMANDS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        print(f"iltd3: unknown command {name!r}{hint}\n\n{usage()}", file=sys.stderr)
         return 2
     module, _ = SUBCOMMANDS[name]
     return int(importlib.import_module(module).main(rest) or 0)

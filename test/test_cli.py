@@ -47,4 +47,8 @@ def test_version_and_unknown_command(capsys):
     assert main(["--version"]) == 0
     assert capsys.readouterr().out.startswith("iltd3_nav ")
     assert main(["fly"]) == 2
-    assert "unknown command 'fly'" in capsys.readouterr().err
+    assert "unknown command 'fly'\n" in capsys.readouterr().err
+    assert main(["evalute"]) == 2
+    assert "unknown command 'evalute' (did you mean 'evaluate'?)" in capsys.readouterr().err
+    assert main([]) == 2
+    assert capsys.readouterr().err.startswith("usage: iltd3 COMMAND")
