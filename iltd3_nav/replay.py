@@ -63,6 +63,8 @@ def read_inputs(bag: Path, scan_topic: str, odom_topic: str, goal_topic: str) ->
               goal_topic: ("goal", "geometry_msgs/msg/PoseStamped")}
     store = jazzy_store()
     inputs = Inputs()
+    if not Path(bag).exists():
+        raise ReplayError(f"{bag}: no such bag")
     try:
         with AnyReader([bag], default_typestore=store) as reader:
             connections = [c for c in reader.connections if wanted.get(c.topic, ("", ""))[1] == c.msgtype]
@@ -210,7 +212,7 @@ def replay(args: argparse.Namespace) -> tuple[int, int]:
     writer = BagWriter(out)
     init_rclpy_for_a_command()
     node = make_replayer(args, writer)
-    scans = 0
+    scans, playing = 0, False
     try:
         deadline = time.monotonic() + args.wait
         while not node.navigator_ready():
@@ -221,6 +223,7 @@ def replay(args: argparse.Namespace) -> tuple[int, int]:
                                   "`ros2 run iltd3_nav navigator --ros-args -p use_sim_time:=true` first")
         preroll = [next((role, data) for _, r, data, _ in timeline if r == role) for role in ("odom", "scan")]
         _sync_clock(node, timeline[0][0], preroll, args.wait)
+        playing = True
         start_wall, start_bag = time.monotonic(), timeline[0][0]
         after_goal = False  # the next scan is the first after a new goal: answered whatever state the status showed
         last_goal = None
@@ -249,7 +252,7 @@ def replay(args: argparse.Namespace) -> tuple[int, int]:
         node.destroy_node()
         rclpy.try_shutdown()
         writer.close()
-        if writer.message_count == 0:  # nothing was played: leave no empty bag blocking a rerun with this --out
+        if not playing:  # nothing was played: leave no bag blocking a rerun with this --out
             shutil.rmtree(out, ignore_errors=True)
     return scans, writer.message_count - len(timeline)
 
@@ -275,11 +278,17 @@ def shifted_stamp(data: bytes, offset_ns: int) -> bytes:
     return bytes(out)
 
 
+CLOCK_PROBE = 0.7
+"""s of wall time with /clock standing still after the sync: a navigator on its own clock sends its 2 Hz status
+heartbeat in it, one on /clock sends nothing (its timers wait for the clock)."""
+
+
 def _sync_clock(node, start_ns: int, preroll: list[tuple[str, bytes]], timeout: float) -> None:
     """Tick /clock in 0.1 s steps towards ``start_ns``, sending the first odometry and scan each tick, until
-    two navigator status messages arrived. Its heartbeat runs on our clock, so then it hears us: best-effort
-    readers drop samples until both sides have matched, and this way only these pre-roll copies are lost
-    (the navigator has no goal yet, so a scan only refreshes its freshness watch, never the policy)."""
+    two navigator status messages arrived, then check that it follows /clock (``CLOCK_PROBE``). Its heartbeat
+    runs on our clock, so then it hears us: best-effort readers drop samples until both sides have matched, and
+    this way only these pre-roll copies are lost (the navigator has no goal yet, so a scan only refreshes its
+    freshness watch, never the policy)."""
 
     preroll_ns = 30_000_000_000
     node.clock_offset_ns = max(0, preroll_ns + 1_000_000_000 - start_ns)  # a sim bag starts near t = 0
@@ -296,7 +305,12 @@ def _sync_clock(node, start_ns: int, preroll: list[tuple[str, bytes]], timeout: 
             node.publish(role, data, start_ns - t_ns)
         t_ns = min(t_ns + 100_000_000, start_ns - 1)
         spin_once(node, timeout_sec=0.02)
-    _settle(node, 0.05)
+    _settle(node, 0.2)
+    heard = node.statuses
+    _settle(node, CLOCK_PROBE)
+    if node.statuses > heard:
+        raise ReplayError("the navigator runs on its own clock, not /clock (its status heartbeat went on while "
+                          "/clock stood still): start it with use_sim_time:=true")
 
 
 def _settle(node, seconds: float) -> None:

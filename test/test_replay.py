@@ -117,6 +117,28 @@ def test_replay_without_a_navigator_says_so(tmp_path, ros_env) -> None:
     assert not (tmp_path / "x").exists()  # no empty bag left to block a rerun
 
 
+def test_replay_refuses_a_navigator_on_its_own_clock(tmp_path, ros_env, launch) -> None:
+    """Started without use_sim_time, the navigator would sample its history on receive times and the replay would
+    no longer be deterministic: one line that says how to start it, and no bag left."""
+    from iltd3_nav.export import export_random_policy
+
+    model = export_random_policy(tmp_path / "model.pt", seed=3)
+    launch([*executable("navigator"), "--ros-args", "-p", f"model_path:={model}"],
+           stdout=(tmp_path / "navigator.log").open("w"))
+    run = subprocess.run([*executable("iltd3"), "replay", str(DEMO_BAG), "--out", str(tmp_path / "x"), "--rate",
+                          "0", "--no-progress"], env=ros_env, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert run.stderr.strip().endswith("the navigator runs on its own clock, not /clock (its status heartbeat went "
+                                       "on while /clock stood still): start it with use_sim_time:=true")
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_missing_bag_is_one_plain_line(tmp_path, ros_env) -> None:
+    run = subprocess.run([*executable("iltd3"), "replay", str(tmp_path / "nope"), "--out", str(tmp_path / "x")],
+                         env=ros_env, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 1 and run.stderr == f"iltd3 replay: {tmp_path / 'nope'}: no such bag\n"
+
+
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM])
 def test_an_interrupted_replay_says_so_and_exits_130(tmp_path, ros_node, stop) -> None:
     """Ctrl-C or SIGTERM while it waits for a navigator: one line, status 130, no traceback (rclpy's handlers
