@@ -319,8 +319,8 @@ def run_demo(options: Options) -> int:
         operator.close()
         rclpy.try_shutdown()
         nodes.stop()
-    figure = save_png(world, trajectories, options.out / "trajectories.png",
-                      title=f"iltd3 demo: {world.name} world, {reached_summary(trajectories)} (run numbers)")
+    figure = save_png(world, trajectories, options.out / "trajectories.png", label=label,
+                      title=f"iltd3 demo: {world.name} world, {reached_summary(trajectories, label)} ({label} numbers)")
     (options.out / "results.json").write_text(json.dumps(
         {"model": str(options.model), "world": WORLD, "route": options.route, "speed_up": options.speed_up,
          "beams": options.beams,

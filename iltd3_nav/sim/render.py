@@ -63,15 +63,16 @@ def draw_trajectory(ax, trajectory, *, robot_radius: float = 0.2) -> None:
     ax.plot(*trajectory.goal, "*", ms=10, color="tab:green")
 
 
-def reached_summary(trajectories: Sequence) -> str:
-    """How many of ``trajectories`` reached their goal, for a picture's title."""
-    return f"{sum(t.outcome == 'reached' for t in trajectories)}/{len(trajectories)} runs reached their goal"
+def reached_summary(trajectories: Sequence, label: str = "run") -> str:
+    """How many of ``trajectories`` (``label``s: runs, the demo's tour legs) reached their goal, for a title."""
+    return f"{sum(t.outcome == 'reached' for t in trajectories)}/{len(trajectories)} {label}s reached their goal"
 
 
 def save_png(world: World, trajectories: Sequence, path: Path, *, runs: bool = False,
-             title: str | None = None) -> Path:
-    """The world with ``trajectories`` drawn over it, each start and goal labelled with its run number, and a
-    legend of what the colours and markers mean; the title (default: the world and ``reached_summary``)."""
+             title: str | None = None, label: str = "run") -> Path:
+    """The world with ``trajectories`` drawn over it, each start and goal labelled with its number (``label``:
+    what a trajectory is, a run or a tour leg), and a legend of what the colours and markers mean; the title
+    (default: the world and ``reached_summary``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -91,10 +92,10 @@ def save_png(world: World, trajectories: Sequence, path: Path, *, runs: bool = F
         outcomes = [t.outcome for t in trajectories]
         handles += [Line2D([], [], color=c, label=f"{o} ({outcomes.count(o)})")
                     for o, c in OUTCOME_COLOURS.items() if o and o in outcomes]
-        handles += [Line2D([], [], ls="", marker="o", color="tab:blue", label="start (run number)"),
+        handles += [Line2D([], [], ls="", marker="o", color="tab:blue", label=f"start ({label} number)"),
                     Line2D([], [], ls="", marker="*", ms=10, color="tab:green", label="goal"),
                     Line2D([], [], ls="", marker="o", ms=10, mfc="none", color="tab:gray", label="where it ended")]
-        ax.set_title(title or f"{world.name} world: {reached_summary(trajectories)}")
+        ax.set_title(title or f"{world.name} world: {reached_summary(trajectories, label)}")
     elif runs:
         handles += [Line2D([], [], ls="", marker="o", ms=3, color="tab:blue", label="fixed runs: start"),
                     Line2D([], [], ls="", marker="*", ms=6, color="tab:green", label="goal")]
