@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "dataset": ("iltd3_nav.dataset", "bags (MCAP, sqlite3, ROS 1) -> training arrays (.npz)"),
     "demos": ("iltd3_nav.demos", "record expert demonstrations through the sim node and the recorder"),
     "replay": ("iltd3_nav.replay", "play a bag through the running navigator and record its commands"),
+    "goal": ("iltd3_nav.send_goal", "send the running navigator a goal (or --cancel) and follow its status"),
     "render": ("iltd3_nav.sim.render", "render a world or an episode to PNG/GIF"),
 }
 

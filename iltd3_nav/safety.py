@@ -390,10 +390,11 @@ class Supervisor:
         return self._stop(now, *fault)
 
     def status(self) -> dict:
-        """The last decision's state for the status topic: {"state", "distance", "detail"}."""
+        """The last decision's state for the status topic: {"state", "distance", "detail", "goal"}; ``goal``
+        (the goal pursued or reached, [x, y], or None) tells a goal sender whether its goal was taken."""
         distance = self.distance
         return {"state": str(self._last[0]), "distance": None if distance is None else round(distance, 3),
-                "detail": self._last[1]}
+                "detail": self._last[1], "goal": None if self.goal is None else list(self.goal)}
 
     # --- internals ----------------------------------------------------------------------------------
     def _precheck(self, now: float) -> tuple[State, str] | None:

@@ -250,7 +250,9 @@ def test_idle_without_goal_and_policy_not_called():
     sup.on_scan(0.0)
     decision = sup.decide(0.0, CLEAR, lambda *_: pytest.fail("policy must not run without a goal"))
     assert (decision.v, decision.w, decision.state, decision.active) == (0.0, 0.0, State.IDLE, False)
-    assert sup.status() == {"state": "idle", "distance": None, "detail": "no goal"}
+    assert sup.status() == {"state": "idle", "distance": None, "detail": "no goal", "goal": None}
+    sup.set_goal(2.0, -1.5, "odom")
+    assert sup.status()["goal"] == [2.0, -1.5]
 
 
 def test_navigating_clamps_to_limits():
