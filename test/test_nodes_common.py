@@ -145,6 +145,17 @@ def test_an_unknown_executor_refuses_to_start_with_one_line(ros_env):
     assert "Traceback" not in proc.stderr
 
 
+def test_stray_arguments_and_a_bad_executor_are_one_line_pointing_to_help(capsys):
+    from iltd3_nav.nodes.common import check_cli
+
+    assert check_cli(["navigator", "--foo"], "navigator", "summary") == 2
+    assert capsys.readouterr().err == ("navigator: unexpected arguments ['--foo'] (parameters go after --ros-args; "
+                                       "navigator --help lists them)\n")
+    assert check_cli(["navigator", "--executor", "multi"], "navigator", "summary") == 2
+    assert capsys.readouterr().err == ("navigator: cannot start: --executor 'multi', expected one of ('events', "
+                                       "'single') (navigator --help lists the options)\n")
+
+
 def test_parameters_a_node_does_not_have_are_named_in_one_warning(ros_node):
     from rclpy.node import Node
     from rclpy.parameter import Parameter

@@ -132,11 +132,13 @@ def ros_args_problem(error: Exception) -> str:
 
 def usage(executable: str, summary: str, params: Sequence[Param] = ()) -> str:
     lines = [f"usage: ros2 run iltd3_nav {executable} [{EXECUTOR_FLAG} {{{','.join(EXECUTORS)}}}] "
-             "[--ros-args -p NAME:=VALUE ... | --params-file FILE]", "", summary]
+             "[--ros-args [-p NAME:=VALUE ...] [--params-file FILE]]", "", summary]
     if params:
         width = max(len(p.name) for p in params)
         lines += ["", "parameters:"]
         lines += [f"  {p.name:<{width}}  {p.help} (default {p.default!r})" for p in params]
+        lines += [f"  {'use_sim_time':<{width}}  declared by rclpy: follow /clock (simulators, bag replay) "
+                  "(default False)"]
     lines += ["", "options:",
               f"  {EXECUTOR_FLAG} NAME  executor spinning the node: events (rclpy.experimental.EventsExecutor) | "
               f"single (SingleThreadedExecutor) (default {DEFAULT_EXECUTOR!r})"]
@@ -176,11 +178,11 @@ def check_cli(argv: list[str], executable: str, summary: str, params: Sequence[P
     try:
         executor_choice(argv)
     except StartupError as error:
-        print(f"{executable}: {error}\n\n{usage(executable, summary, params)}", file=sys.stderr)
+        print(f"{executable}: {error} ({executable} --help lists the options)", file=sys.stderr)
         return 2
     if extra:
-        print(f"{executable}: unexpected arguments {extra} (parameters go after --ros-args)\n\n"
-              f"{usage(executable, summary, params)}", file=sys.stderr)
+        print(f"{executable}: unexpected arguments {extra} (parameters go after --ros-args; {executable} --help "
+              "lists them)", file=sys.stderr)
         return 2
     return None
 
