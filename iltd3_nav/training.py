@@ -579,6 +579,10 @@ def main(argv: list[str]) -> int:
                                      progress=args.progress, tensorboard=args.tensorboard,
                                      max_minutes=args.max_minutes if "max_minutes" in given else None)
             done, asked = trainer.counters["episodes"], trainer.run.episodes
+            if trainer.run.algorithm == "il" and trainer.counters["il_done"]:
+                print(f"iltd3 train: {out} is a finished IL run (IL has no episodes to add); nothing to train",
+                      file=sys.stderr)
+                return 0
             if trainer.run.algorithm != "il" and done >= asked:
                 print(f"iltd3 train: {out} already has {done} episodes (its target: {asked}); nothing to train: "
                       "pass a larger --episodes to go on", file=sys.stderr)
@@ -611,5 +615,9 @@ def main(argv: list[str]) -> int:
               "from the last checkpoint", file=sys.stderr)
         return 130
     c = trainer.counters
-    print(f"wrote {path} ({c['episodes']} episodes, {c['env_steps']} env steps, {c['wall_s']:.0f} s)")
+    if trainer.run.algorithm == "il":
+        pairs = json.loads((out / "demonstrations.json").read_text())["pairs"]
+        print(f"wrote {path} (IL: {pairs} pairs cloned, {c['wall_s']:.0f} s)")
+    else:
+        print(f"wrote {path} ({c['episodes']} episodes, {c['env_steps']} env steps, {c['wall_s']:.0f} s)")
     return 0

@@ -188,8 +188,13 @@ def il_from_bags(tmp_path: Path, bag: Path, *extra: str) -> tuple[dict, Navigati
     return json.loads((run / "demonstrations.json").read_text()), NavigationPolicy.load(tmp_path / "il.pt")
 
 
-def test_il_trains_from_the_shipped_demonstration_bag(tmp_path):
+def test_il_trains_from_the_shipped_demonstration_bag(tmp_path, capsys):
     demos, policy = il_from_bags(tmp_path, SHIPPED_BAG)
+    assert f"(IL: {demos['pairs']} pairs cloned, " in capsys.readouterr().out
+    checkpoint = tmp_path / "run" / "checkpoint.pt"
+    written = checkpoint.stat().st_mtime_ns
+    assert train_main(["--resume", "--out", str(tmp_path / "run"), "--no-progress"]) == 0
+    assert "is a finished IL run" in capsys.readouterr().err and checkpoint.stat().st_mtime_ns == written
     assert [r["driver"] for r in demos["rounds"]] == ["bags"], "no expert rounds when cloning bags"
     assert demos["pairs"] > 500 and demos["rounds"][0]["episodes"] == 6
     assert policy.metadata["algorithm"] == "il"
