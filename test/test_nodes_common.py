@@ -12,7 +12,7 @@ import textwrap
 import time
 
 import pytest
-from conftest import REPO, wait_for
+from conftest import REPO, executable, wait_for
 
 CHILD = textwrap.dedent("""
     import os, signal, sys, time
@@ -179,6 +179,39 @@ def test_parameters_a_node_does_not_have_are_named_in_one_warning(ros_node):
     assert lines[0].startswith("ignored, not parameters of this node: colour, stop_distanse (did you mean "
                                "stop_distance?) (--help lists its parameters")
     assert "qos_overrides" not in lines[0] and "use_sim_time" not in lines[0]
+
+
+@pytest.mark.parametrize(("section", "node", "warned"), [
+    ("navigator", "/navigator", False), ("/navigator", "/navigator", False), ("/**", "/robot1/navigator", False),
+    ("/**/navigator", "/navigator", False), ("/*/navigator", "/robot1/navigator", False),
+    ("navigatr", "/navigator", True), ("navigator", "/robot1/navigator", True), ("/*/navigator", "/navigator", True),
+    ("/robot1/navigator", "/robot2/navigator", True)])
+def test_a_params_file_without_a_section_for_the_node_is_named(tmp_path, section, node, warned):
+    """rclpy applies nothing of such a file and says nothing: a robot would run on the defaults."""
+    from iltd3_nav.nodes.common import params_file_warnings
+
+    params = tmp_path / "robot.yaml"
+    params.write_text(f"{section}:\n  ros__parameters:\n    stop_distance: 0.6\n")
+    warnings = params_file_warnings(["navigator", "--ros-args", "-p", "x:=1", "--params-file", str(params)], node)
+    assert bool(warnings) == warned, warnings
+    assert params_file_warnings(["navigator", "--params-file", str(params)], node) == [], "not a ROS argument"
+    if section == "navigatr":
+        assert warnings == [f"{params}: no section for this node (/navigator): its sections navigatr are for other "
+                            "nodes, so none of its parameters are used (navigatr: a typo for navigator?); the key "
+                            "must be the node's name (navigator:) or /**:"]
+
+
+@pytest.mark.ros
+def test_the_navigator_warns_at_start_about_a_params_file_for_another_node(launch, tmp_path):
+    params = tmp_path / "robot.yaml"
+    params.write_text((REPO / "config" / "navigator.yaml").read_text().replace("navigator:", "navigatr:", 1))
+    proc = launch([*executable("navigator"), "--ros-args", "--params-file", str(params)])
+    out = ""
+    for line in proc.stdout:  # the start line, then the warning
+        out += line
+        if "[WARN]" in line or out.count("\n") > 5:
+            break
+    assert "no section for this node (/navigator)" in out.splitlines()[-1], out
 
 
 @pytest.mark.parametrize(("ros_args", "problem"), [

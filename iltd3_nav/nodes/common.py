@@ -22,6 +22,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import rclpy
 from builtin_interfaces.msg import Time
@@ -120,6 +121,41 @@ def warn_unknown_parameters(node: Node, known: Sequence[str]) -> None:
         hints.append(f"{name} (did you mean {close[0]}?)" if close else name)
     node.get_logger().warning(f"ignored, not parameters of this node: {', '.join(hints)} (--help lists its "
                               "parameters; an entry under /** in a shared params file may be meant for another node)")
+
+
+def params_file_warnings(argv: Sequence[str], node_name: str) -> list[str]:
+    """A warning for each ``--params-file`` (after ``--ros-args``) with no section for this node (``node_name``,
+    fully qualified): rclpy applies none of such a file's parameters and says nothing, so ``navigatr:`` for
+    ``navigator:`` would leave a robot on the defaults. Sections may be names or rcl's wildcards (``/**``)."""
+    import re
+
+    import yaml
+
+    files, ros = [], False
+    for i, arg in enumerate(argv):
+        ros = (ros or arg == "--ros-args") and arg != "--"
+        if ros and arg == "--params-file" and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    warnings = []
+    for file in files:
+        try:
+            sections = list(yaml.safe_load(Path(file).read_text()) or {})
+        except (OSError, yaml.YAMLError, TypeError):  # rcl refuses such a file before this runs
+            continue
+
+        def matches(key: object) -> bool:
+            pattern = "/" + str(key).lstrip("/")
+            regex = re.escape(pattern).replace(r"/\*\*", "(/.*)?").replace(r"\*", "[^/]*")
+            return re.fullmatch(regex, node_name) is not None
+
+        if sections and not any(matches(key) for key in sections):
+            name = node_name.rsplit("/", 1)[-1]
+            close = difflib.get_close_matches(name, [str(k) for k in sections if "/" not in str(k)], n=1)
+            hint = f" ({close[0]}: a typo for {name}?)" if close else ""
+            warnings.append(f"{file}: no section for this node ({node_name}): its sections "
+                            f"{', '.join(map(str, sections))} are for other nodes, so none of its parameters are "
+                            f"used{hint}; the key must be the node's name ({name}:) or /**:")
+    return warnings
 
 
 def ros_args_problem(error: Exception) -> str:
@@ -221,6 +257,8 @@ def run_node(
         rclpy.logging.get_logger(name).fatal(str(error))
         rclpy.try_shutdown()
         return 1
+    for warning in params_file_warnings(argv, node.get_fully_qualified_name()):
+        node.get_logger().warning(warning)
     executor = EXECUTORS[choice]()
     executor.add_node(node)
     try:
