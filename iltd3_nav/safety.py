@@ -390,11 +390,13 @@ class Supervisor:
         return self._stop(now, *fault)
 
     def status(self) -> dict:
-        """The last decision's state for the status topic: {"state", "distance", "detail", "goal"}; ``goal``
-        (the goal pursued or reached, [x, y], or None) tells a goal sender whether its goal was taken."""
+        """The last decision's state for the status topic: {"state", "distance", "detail", "goal", "goal_frame"};
+        the goal pursued or reached ([x, y] and its frame, or None) tells a goal sender whether its goal was
+        taken."""
         distance = self.distance
+        goal = None if self.goal is None else list(self.goal)
         return {"state": str(self._last[0]), "distance": None if distance is None else round(distance, 3),
-                "detail": self._last[1], "goal": None if self.goal is None else list(self.goal)}
+                "detail": self._last[1], "goal": goal, "goal_frame": None if goal is None else self._goal_frame}
 
     # --- internals ----------------------------------------------------------------------------------
     def _precheck(self, now: float) -> tuple[State, str] | None:

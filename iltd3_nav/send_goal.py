@@ -16,10 +16,12 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
 import time
+from collections.abc import Callable
 
 from iltd3_nav.cli import HelpFormatter
 from iltd3_nav.processes import init_rclpy_for_a_command, spin_once
@@ -69,14 +71,15 @@ class GoalSender:
         self.PoseStamped, self.Empty = PoseStamped, Empty
         self.goal_pub = self.node.create_publisher(PoseStamped, args.goal_topic, 10)
         self.cancel_pub = self.node.create_publisher(Empty, args.cancel_topic, 10)
-        self.status: dict | None = None
+        self.status: dict = {}
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(String, args.status_topic, self._on_status, latched)
 
-    def _on_status(self, msg) -> None:
-        self.status = json.loads(msg.data)
+    def _on_status(self, msg: object) -> None:
+        with contextlib.suppress(ValueError):  # not the navigator's JSON: no status
+            self.status = json.loads(msg.data)
 
-    def wait(self, predicate, timeout: float) -> bool:
+    def wait(self, predicate: Callable[[], bool], timeout: float) -> bool:
         """Spin until ``predicate()``; False after ``timeout`` s (0: never)."""
         deadline = time.monotonic() + timeout if timeout > 0 else math.inf
         while not predicate():
@@ -85,12 +88,21 @@ class GoalSender:
             spin_once(self.node, timeout_sec=0.05)
         return True
 
-    def connect(self, publisher, topic: str, timeout: float) -> None:
-        if not self.wait(lambda: publisher.get_subscription_count() > 0 and self.status is not None, timeout):
+    def connect(self, publisher: object, topic: str, timeout: float) -> None:
+        """Wait for the navigator's status and for every subscriber of ``topic`` to be matched (the recorder's
+        may match first; a volatile goal sent then would miss the navigator)."""
+        topic_name = publisher.topic_name
+
+        def ready() -> bool:
+            matched = publisher.get_subscription_count()
+            return bool(self.status) and matched > 0 and matched >= self.node.count_subscribers(topic_name)
+
+        if not self.wait(ready, timeout):
             raise GoalError(f"no navigator listens on {topic} (with its status) after {timeout:g} s: is it running, "
                             "on this ROS_DOMAIN_ID?")
 
     def send(self, x: float, y: float, frame: str) -> None:
+        """The goal as RViz's 2D Goal Pose sends it (orientation unused by the navigator)."""
         goal = self.PoseStamped()
         goal.header.frame_id = frame
         goal.header.stamp = self.node.get_clock().now().to_msg()
@@ -98,31 +110,35 @@ class GoalSender:
         goal.pose.orientation.w = 1.0
         self.goal_pub.publish(goal)
 
-    def names(self, x: float, y: float) -> bool:
-        goal = (self.status or {}).get("goal")
-        return goal is not None and math.hypot(goal[0] - x, goal[1] - y) <= SAME_GOAL_DISTANCE
+    def names(self, x: float, y: float, frame: str) -> bool:
+        """Whether the status shows this goal pursued or reached (the navigator's own same-goal rule)."""
+        goal = self.status.get("goal")
+        return (goal is not None and self.status.get("goal_frame") == frame
+                and math.hypot(goal[0] - x, goal[1] - y) <= SAME_GOAL_DISTANCE)
 
     def close(self) -> None:
         self.node.destroy_node()
 
 
 def describe(status: dict) -> str:
-    distance = "" if status["distance"] is None else f", {status['distance']:.2f} m to go"
-    return f"{status['state']}{distance} ({status['detail']})"
+    """A status as one line: state, distance to go, detail."""
+    distance = "" if status.get("distance") is None else f", {status['distance']:.2f} m to go"
+    return f"{status.get('state')}{distance} ({status.get('detail')})"
 
 
-def follow(sender: GoalSender, x: float, y: float, timeout: float) -> None:
+def follow(sender: GoalSender, x: float, y: float, frame: str, timeout: float) -> None:
     """Print each state change until the goal is reached; a goal cancelled or replaced by another sender ends
     it too."""
     deadline = time.monotonic() + timeout if timeout > 0 else math.inf
     while sender.status["state"] != "reached":
         shown = (sender.status["state"], sender.status["detail"])
         if not sender.wait(lambda shown=shown: (sender.status["state"], sender.status["detail"]) != shown
-                           or not sender.names(x, y), max(deadline - time.monotonic(), 1e-3) if timeout > 0 else 0):
+                           or not sender.names(x, y, frame),
+                           max(deadline - time.monotonic(), 1e-3) if timeout > 0 else 0):
             raise GoalError(f"goal not reached within {timeout:g} s (last: {describe(sender.status)})")
-        if not sender.names(x, y):
+        if not sender.names(x, y, frame):
             raise GoalError(f"the navigator left the goal: {describe(sender.status)}, goal "
-                            f"{sender.status['goal']}")
+                            f"{sender.status.get('goal')}")
         print(describe(sender.status), flush=True)
 
 
@@ -135,19 +151,25 @@ def run(args: argparse.Namespace) -> None:
         if args.cancel:
             sender.connect(sender.cancel_pub, args.cancel_topic, args.timeout)
             sender.cancel_pub.publish(sender.Empty())
-            if not sender.wait(lambda: sender.status["goal"] is None, TAKEN_TIMEOUT):
+            if not sender.wait(lambda: sender.status.get("goal") is None, TAKEN_TIMEOUT):
                 raise GoalError(f"the navigator still has its goal: {describe(sender.status)}")
             print(f"cancelled: {describe(sender.status)}")
             return
         sender.connect(sender.goal_pub, args.goal_topic, args.timeout)
         sender.send(args.x, args.y, args.frame)
-        if not sender.wait(lambda: sender.names(args.x, args.y), TAKEN_TIMEOUT):
-            raise GoalError(f"the navigator did not take the goal ({args.x:g}, {args.y:g}) in '{args.frame}' "
-                            f"within {TAKEN_TIMEOUT:g} s; its log says why (a goal in another frame than its "
-                            "odom_frame is refused, unless trust_goal_frame:=true)")
+
+        def taken() -> bool:
+            return sender.names(args.x, args.y, args.frame)
+
+        if not sender.wait(taken, TAKEN_TIMEOUT / 2):
+            sender.send(args.x, args.y, args.frame)  # once more, should the first have met a reader not yet matched
+            if not sender.wait(taken, TAKEN_TIMEOUT / 2):
+                raise GoalError(f"the navigator did not take the goal ({args.x:g}, {args.y:g}) in '{args.frame}' "
+                                f"within {TAKEN_TIMEOUT:g} s; its log says why (a goal in another frame than its "
+                                "odom_frame is refused, unless trust_goal_frame:=true)")
         print(f"goal ({args.x:g}, {args.y:g}) in '{args.frame}' taken: {describe(sender.status)}", flush=True)
         if args.wait:
-            follow(sender, args.x, args.y, args.wait_timeout)
+            follow(sender, args.x, args.y, args.frame, args.wait_timeout)
     finally:
         sender.close()
         rclpy.try_shutdown()
@@ -161,7 +183,7 @@ def main(argv: list[str]) -> int:
         print(f"iltd3 goal: {error}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("iltd3 goal: interrupted (the navigator keeps its goal; iltd3 goal --cancel cancels it)",
-              file=sys.stderr)
+        kept = "" if args.cancel else " (the navigator keeps its goal; iltd3 goal --cancel cancels it)"
+        print(f"iltd3 goal: interrupted{kept}", file=sys.stderr)
         return 130
     return 0

@@ -250,9 +250,10 @@ def test_idle_without_goal_and_policy_not_called():
     sup.on_scan(0.0)
     decision = sup.decide(0.0, CLEAR, lambda *_: pytest.fail("policy must not run without a goal"))
     assert (decision.v, decision.w, decision.state, decision.active) == (0.0, 0.0, State.IDLE, False)
-    assert sup.status() == {"state": "idle", "distance": None, "detail": "no goal", "goal": None}
+    assert sup.status() == {"state": "idle", "distance": None, "detail": "no goal", "goal": None,
+                            "goal_frame": None}
     sup.set_goal(2.0, -1.5, "odom")
-    assert sup.status()["goal"] == [2.0, -1.5]
+    assert (sup.status()["goal"], sup.status()["goal_frame"]) == ([2.0, -1.5], "odom")
 
 
 def test_navigating_clamps_to_limits():

@@ -33,15 +33,28 @@ def test_a_goal_is_taken_only_when_the_status_names_it_and_a_cancel_clears_it(ro
     taken = goal(ros_env, "2", "1", "--timeout", "30")
     assert taken.returncode == 0, taken.stderr
     assert taken.stdout.startswith("goal (2, 1) in 'odom' taken: ")  # no odometry or scans here: stale-input
-    refused = goal(ros_env, "3", "1", "--frame", "map")
+    refused = goal(ros_env, "2", "1", "--frame", "map")  # the position pursued, in a frame it refuses
     assert refused.returncode == 1
-    assert refused.stderr == ("iltd3 goal: the navigator did not take the goal (3, 1) in 'map' within 3 s; its log "
+    assert refused.stderr == ("iltd3 goal: the navigator did not take the goal (2, 1) in 'map' within 3 s; its log "
                               "says why (a goal in another frame than its odom_frame is refused, unless "
                               "trust_goal_frame:=true)\n")
+    again = goal(ros_env, "2", "1")  # the goal pursued: taken (the navigator keeps pursuing it)
+    assert again.returncode == 0 and again.stdout.startswith("goal (2, 1) in 'odom' taken: "), again.stderr
     unreached = goal(ros_env, "2", "1", "--wait", "--wait-timeout", "1")
     assert unreached.returncode == 1 and "goal not reached within 1 s" in unreached.stderr
     cancelled = goal(ros_env, "--cancel")
     assert cancelled.returncode == 0 and cancelled.stdout == "cancelled: idle (no goal)\n", cancelled.stderr
+
+
+@pytest.mark.ros
+def test_a_navigator_on_sim_time_without_a_clock_still_reports_the_goal_taken(ros_env, launch, tmp_path):
+    """Its timers wait for /clock and no scan comes: the status goes out when the goal is taken, not later."""
+    from iltd3_nav.export import export_random_policy
+
+    model = export_random_policy(tmp_path / "random.pt")
+    launch([*executable("navigator"), "--ros-args", "-p", f"model_path:={model}", "-p", "use_sim_time:=true"])
+    taken = goal(ros_env, "2", "1", "--timeout", "30")
+    assert taken.returncode == 0 and taken.stdout.startswith("goal (2, 1) in 'odom' taken: "), taken.stderr
 
 
 @pytest.mark.ros

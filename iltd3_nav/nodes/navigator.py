@@ -11,7 +11,8 @@ Topics (names are parameters; remaps work too):
   in   /goal_pose   geometry_msgs/PoseStamped    a goal in the odometry frame; an empty frame_id cancels
   in   ~/cancel     std_msgs/Empty               cancel the goal (/navigator/cancel)
   out  /cmd_vel     geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``
-  out  ~/status     std_msgs/String              JSON {"state", "distance", "detail"}, latched (transient local)
+  out  ~/status     std_msgs/String              JSON {"state", "distance", "detail", "goal", "goal_frame"},
+                                                 latched (transient local)
   out  ~/sectors    sensor_msgs/LaserScan        what the policy saw: its sector minima, one beam per sector
                                                  (base frame); built only while someone subscribes (RViz)
 """
@@ -269,11 +270,14 @@ class NavigatorNode(ConfiguredNode):
         self.on_watchdog()
 
     def start_goal(self, x: float, y: float, frame: str) -> None:
-        if not self.supervisor.set_goal(x, y, frame):  # the goal being pursued (or just reached), again
+        """Take a goal; the status goes out at once, so a sender sees it taken even before the next decision
+        (with use_sim_time and no /clock, there is none)."""
+        if self.supervisor.set_goal(x, y, frame):
+            self.policy.reset()  # a new goal is a new episode: no history from the last one
+            self.get_logger().info(f"new goal ({x:.2f}, {y:.2f}) in '{frame}'")
+        else:  # the goal being pursued (or just reached), again
             self.get_logger().debug(f"goal ({x:.2f}, {y:.2f}) in '{frame}' again: unchanged")
-            return
-        self.policy.reset()  # a new goal is a new episode: no history from the last one
-        self.get_logger().info(f"new goal ({x:.2f}, {y:.2f}) in '{frame}'")
+        self.publish_status()
 
     # --- decisions ----------------------------------------------------------------------------------
     def control(self, msg: LaserScan, received: float, now: float) -> None:
