@@ -181,37 +181,40 @@ def test_parameters_a_node_does_not_have_are_named_in_one_warning(ros_node):
     assert "qos_overrides" not in lines[0] and "use_sim_time" not in lines[0]
 
 
-@pytest.mark.parametrize(("section", "node", "warned"), [
+@pytest.mark.parametrize(("sections", "node", "warned"), [
     ("navigator", "/navigator", False), ("/navigator", "/navigator", False), ("/**", "/robot1/navigator", False),
     ("/**/navigator", "/navigator", False), ("/*/navigator", "/robot1/navigator", False),
+    ("robot1\nnavigator", "/robot1/navigator", False), ("/robot1\n/navigator", "/robot1/navigator", False),
     ("navigatr", "/navigator", True), ("navigator", "/robot1/navigator", True), ("/*/navigator", "/navigator", True),
-    ("/robot1/navigator", "/robot2/navigator", True)])
-def test_a_params_file_without_a_section_for_the_node_is_named(tmp_path, section, node, warned):
-    """rclpy applies nothing of such a file and says nothing: a robot would run on the defaults."""
+    ("/robot1/navigator", "/robot2/navigator", True), ("robot1\nnavigator", "/navigator", True)])
+def test_a_params_file_without_a_section_for_the_node_is_named(tmp_path, sections, node, warned):
+    """rclpy applies nothing of such a file and says nothing: a robot would run on the defaults. Sections are
+    node names (rcl's wildcards included) or namespace keys holding node keys (one key per line here)."""
     from iltd3_nav.nodes.common import params_file_warnings
 
+    *namespaces, name = sections.split("\n")
+    indent = "  " * len(namespaces)
     params = tmp_path / "robot.yaml"
-    params.write_text(f"{section}:\n  ros__parameters:\n    stop_distance: 0.6\n")
+    params.write_text("".join(f"{'  ' * depth}{key}:\n" for depth, key in enumerate(namespaces)) +
+                      f"{indent}{name}:\n{indent}  ros__parameters:\n{indent}    stop_distance: 0.6\n")
     warnings = params_file_warnings(["navigator", "--ros-args", "-p", "x:=1", "--params-file", str(params)], node)
     assert bool(warnings) == warned, warnings
     assert params_file_warnings(["navigator", "--params-file", str(params)], node) == [], "not a ROS argument"
-    if section == "navigatr":
-        assert warnings == [f"{params}: no section for this node (/navigator): its sections navigatr are for other "
+    if sections == "navigatr":
+        assert warnings == [f"{params}: no section for this node (/navigator): its sections /navigatr are for other "
                             "nodes, so none of its parameters are used (navigatr: a typo for navigator?); the key "
-                            "must be the node's name (navigator:) or /**:"]
+                            "must be the node's full name (/navigator:, or a namespace key holding navigator:) or "
+                            "/**:"]
 
 
 @pytest.mark.ros
 def test_the_navigator_warns_at_start_about_a_params_file_for_another_node(launch, tmp_path):
     params = tmp_path / "robot.yaml"
     params.write_text((REPO / "config" / "navigator.yaml").read_text().replace("navigator:", "navigatr:", 1))
-    proc = launch([*executable("navigator"), "--ros-args", "--params-file", str(params)])
-    out = ""
-    for line in proc.stdout:  # the start line, then the warning
-        out += line
-        if "[WARN]" in line or out.count("\n") > 5:
-            break
-    assert "no section for this node (/navigator)" in out.splitlines()[-1], out
+    log = tmp_path / "navigator.log"
+    launch([*executable("navigator"), "--ros-args", "--params-file", str(params)], stdout=log.open("w"))
+    assert wait_for(lambda: "[WARN]" in log.read_text(), 30.0), log.read_text()  # after the start line
+    assert "no section for this node (/navigator): its sections /navigatr" in log.read_text()
 
 
 @pytest.mark.parametrize(("ros_args", "problem"), [

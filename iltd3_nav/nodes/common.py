@@ -126,36 +126,53 @@ def warn_unknown_parameters(node: Node, known: Sequence[str]) -> None:
 def params_file_warnings(argv: Sequence[str], node_name: str) -> list[str]:
     """A warning for each ``--params-file`` (after ``--ros-args``) with no section for this node (``node_name``,
     fully qualified): rclpy applies none of such a file's parameters and says nothing, so ``navigatr:`` for
-    ``navigator:`` would leave a robot on the defaults. Sections may be names or rcl's wildcards (``/**``)."""
-    import re
-
+    ``navigator:`` would leave a robot on the defaults."""
     import yaml
 
-    files, ros = [], False
-    for i, arg in enumerate(argv):
-        ros = (ros or arg == "--ros-args") and arg != "--"
-        if ros and arg == "--params-file" and i + 1 < len(argv):
-            files.append(argv[i + 1])
+    files = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == "--params-file" and _is_ros_argument(argv, i)]
     warnings = []
     for file in files:
         try:
-            sections = list(yaml.safe_load(Path(file).read_text()) or {})
-        except (OSError, yaml.YAMLError, TypeError):  # rcl refuses such a file before this runs
+            sections = _node_sections(yaml.safe_load(Path(file).read_text()))
+        except (OSError, yaml.YAMLError):  # rcl refuses such a file before this runs
             continue
-
-        def matches(key: object) -> bool:
-            pattern = "/" + str(key).lstrip("/")
-            regex = re.escape(pattern).replace(r"/\*\*", "(/.*)?").replace(r"\*", "[^/]*")
-            return re.fullmatch(regex, node_name) is not None
-
-        if sections and not any(matches(key) for key in sections):
+        if sections and not any(_section_matches(section, node_name) for section in sections):
             name = node_name.rsplit("/", 1)[-1]
-            close = difflib.get_close_matches(name, [str(k) for k in sections if "/" not in str(k)], n=1)
-            hint = f" ({close[0]}: a typo for {name}?)" if close else ""
-            warnings.append(f"{file}: no section for this node ({node_name}): its sections "
-                            f"{', '.join(map(str, sections))} are for other nodes, so none of its parameters are "
-                            f"used{hint}; the key must be the node's name ({name}:) or /**:")
+            close = difflib.get_close_matches(name, [section.rsplit("/", 1)[-1] for section in sections], n=1)
+            hint = f" ({close[0]}: a typo for {name}?)" if close and close[0] != name else ""
+            warnings.append(f"{file}: no section for this node ({node_name}): its sections {', '.join(sections)} "
+                            f"are for other nodes, so none of its parameters are used{hint}; the key must be "
+                            f"the node's full name ({node_name}:, or a namespace key holding {name}:) or /**:")
     return warnings
+
+
+def _is_ros_argument(argv: Sequence[str], index: int) -> bool:
+    """Whether ``argv[index]`` is inside a ``--ros-args`` ... [``--``] block."""
+    inside = False
+    for arg in argv[:index]:
+        inside = arg == "--ros-args" or (inside and arg != "--")
+    return inside
+
+
+def _node_sections(tree: object, prefix: str = "") -> list[str]:
+    """The node names a params file gives parameters to: each path of keys down to a ``ros__parameters``
+    mapping, joined with "/" as rcl joins a namespace key and the node key under it."""
+    if not isinstance(tree, dict):
+        return []
+    sections = []
+    for key, value in tree.items():
+        path = f"{prefix}/{str(key).strip('/')}"
+        if isinstance(value, dict):
+            sections += [path] if "ros__parameters" in value else _node_sections(value, path)
+    return sections
+
+
+def _section_matches(section: str, node_name: str) -> bool:
+    """rcl's match of a section against a node's full name: ``*`` one name token, ``/**`` any number of them."""
+    import re
+
+    regex = re.escape(section).replace(r"/\*\*", "(/[^/]+)*").replace(r"\*", "[^/]+")
+    return re.fullmatch(regex, node_name) is not None
 
 
 def ros_args_problem(error: Exception) -> str:
