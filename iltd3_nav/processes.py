@@ -23,6 +23,7 @@ def init_rclpy_for_a_command() -> None:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    _held_signals.clear()  # one held by an earlier command in this process (tests) is not this one's
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, _interrupt)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
@@ -49,6 +50,11 @@ def spin_once(node, timeout_sec: float) -> None:
     _spinning = True
     try:
         rclpy.spin_once(node, timeout_sec=timeout_sec)
+    except Exception as error:
+        if _held_signals:  # the stop asked for wins over what the spin then ran into
+            _held_signals.clear()
+            raise KeyboardInterrupt from error
+        raise
     finally:
         _spinning = False
     if _held_signals:

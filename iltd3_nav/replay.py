@@ -278,9 +278,9 @@ def shifted_stamp(data: bytes, offset_ns: int) -> bytes:
     return bytes(out)
 
 
-CLOCK_PROBE = 0.7
+CLOCK_PROBE = 1.2
 """s of wall time with /clock standing still after the sync: a navigator on its own clock sends its 2 Hz status
-heartbeat in it, one on /clock sends nothing (its timers wait for the clock)."""
+heartbeat in it (2 or more), one on /clock at most a late one for the last tick (its timers wait for the clock)."""
 
 
 def _sync_clock(node, start_ns: int, preroll: list[tuple[str, bytes]], timeout: float) -> None:
@@ -308,7 +308,7 @@ def _sync_clock(node, start_ns: int, preroll: list[tuple[str, bytes]], timeout: 
     _settle(node, 0.2)
     heard = node.statuses
     _settle(node, CLOCK_PROBE)
-    if node.statuses > heard:
+    if node.statuses >= heard + 2:
         raise ReplayError("the navigator runs on its own clock, not /clock (its status heartbeat went on while "
                           "/clock stood still): start it with use_sim_time:=true")
 
@@ -319,7 +319,7 @@ def _settle(node, seconds: float) -> None:
 
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        spin_once(node, timeout_sec=max(0.0, end - time.monotonic()))
+        spin_once(node, timeout_sec=min(0.05, max(0.0, end - time.monotonic())))  # Ctrl-C held 50 ms at most
 
 
 def _wait_for_answer(node, answered: int, timeout: float, after_goal: bool) -> None:
