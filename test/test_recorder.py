@@ -116,14 +116,15 @@ def test_round_trip_same_bytes_real_qos_and_complete_bag(tmp_path, launch, node,
 
 def test_messages_acknowledged_before_the_stop_signal_are_all_in_the_bag(tmp_path, launch, node) -> None:
     """DDS acknowledges a message on arrival, before the recorder has taken it: a script that publishes a burst,
-    waits for the acknowledgements and stops the recorder at once still finds every message in the bag. The
-    recorder runs at the lowest priority on this process's CPU, so a backlog is left for the signal to find."""
+    waits for the acknowledgements and stops the recorder at once still finds every message in the bag (the
+    recorder shares this process's CPU, so a backlog is often left for the signal to find; the drain itself is
+    tested deterministically below)."""
     from rclpy.duration import Duration
 
     bag = tmp_path / "burst"
     cpu = {min(os.sched_getaffinity(0))}
     recorder = start_recorder(launch, bag, "-p", "topics:=[/episode]",
-                              preexec_fn=lambda: (os.sched_setaffinity(0, cpu), os.nice(19)))
+                              preexec_fn=lambda: os.sched_setaffinity(0, cpu))
     episode = string_publisher(node, depth=1000)
     everywhere = os.sched_getaffinity(0)
     os.sched_setaffinity(0, cpu)
@@ -136,6 +137,35 @@ def test_messages_acknowledged_before_the_stop_signal_are_all_in_the_bag(tmp_pat
     assert recorder.wait(timeout=15) == 0
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert info["message_count"] == len(texts)
+
+
+def test_the_drain_takes_every_message_delivered_but_not_taken(tmp_path, node) -> None:
+    """In-process: the recorder subscribes, then is not spun while a burst arrives and is acknowledged, so all of
+    it waits in its reader; ``_drain`` (what a stop signal runs) writes every message."""
+    from rclpy.duration import Duration
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from iltd3_nav.nodes.common import _drain
+    from iltd3_nav.nodes.recorder import Recorder
+
+    recorder = Recorder(parameter_overrides=[Parameter("output", value=str(tmp_path / "drained")),
+                                             Parameter("topics", value=["/episode"])])
+    executor = SingleThreadedExecutor()
+    executor.add_node(recorder)
+    try:
+        episode = string_publisher(node, depth=1000)
+        assert wait_for(lambda: episode.get_subscription_count() > 0, 15.0,
+                        lambda: executor.spin_once(timeout_sec=0.05))
+        texts = published_strings(node, episode, [f"mark {i}" for i in range(300)], None)
+        assert episode.wait_for_all_acked(Duration(seconds=10))
+        assert recorder.writer.message_count == 0, "nothing taken before the drain"
+        _drain(executor, recorder, lambda n: n.writer.message_count)
+        assert recorder.writer.message_count == len(texts)
+    finally:
+        recorder.close()
+        executor.shutdown(timeout_sec=0)
+        recorder.destroy_node()
 
 
 def test_sigkill_loses_under_a_second(tmp_path, launch, node) -> None:
