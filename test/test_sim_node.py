@@ -319,7 +319,7 @@ def test_odom_drift_scales_odometry_per_episode_and_without_it_odom_is_the_true_
     v, w, rate = 0.3, 0.5, 10.0
     sim = start_sim(launch, f"world={open_world}", f"scan_rate={rate}", "speed_up=2.0", "beams=90",
                     "time_limit=1.5", f"odom_drift={drift}", "seed=3")
-    odoms = collect(probe, Odometry, "/odom")
+    odoms = collect(probe, Odometry, "/odom", 1000)  # counted exactly: none may drop if this process stalls
     outcomes = collect(probe, String, "/sim/outcome")
     cmd = probe.create_publisher(Twist, "/cmd_vel", 10)
     reset = probe.create_publisher(String, "/sim/reset", 10)

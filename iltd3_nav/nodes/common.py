@@ -183,15 +183,16 @@ def ros_args_problem(error: Exception) -> str:
     return str(error).split(", at ")[0].removeprefix("failed to initialize rcl: ")
 
 
-def usage(executable: str, summary: str, params: Sequence[Param] = ()) -> str:
+def usage(executable: str, summary: str, params: Sequence[Param] = (), follows_clock: bool = True) -> str:
     lines = [f"usage: ros2 run iltd3_nav {executable} [{EXECUTOR_FLAG} {{{','.join(EXECUTORS)}}}] "
              "[--ros-args [-p NAME:=VALUE ...] [--params-file FILE]]", "", summary]
     if params:
         width = max(len(p.name) for p in params)
         lines += ["", "parameters:"]
         lines += [f"  {p.name:<{width}}  {p.help} (default {p.default!r})" for p in params]
-        lines += [f"  {'use_sim_time':<{width}}  declared by rclpy: follow /clock (simulators, bag replay) "
-                  "(default False)"]
+        if follows_clock:  # not for the node that publishes /clock
+            lines += [f"  {'use_sim_time':<{width}}  declared by rclpy: follow /clock (simulators, bag replay) "
+                      "(default False)"]
     lines += ["", "options:",
               f"  {EXECUTOR_FLAG} NAME  executor spinning the node: events (rclpy.experimental.EventsExecutor) | "
               f"single (SingleThreadedExecutor) (default {DEFAULT_EXECUTOR!r})"]
@@ -217,7 +218,8 @@ def executor_choice(argv: list[str]) -> str:
     return choice
 
 
-def check_cli(argv: list[str], executable: str, summary: str, params: Sequence[Param] = ()) -> int | None:
+def check_cli(argv: list[str], executable: str, summary: str, params: Sequence[Param] = (),
+              follows_clock: bool = True) -> int | None:
     """Handle ``--help``, stray arguments and ROS arguments rclpy cannot parse (an unknown one, a params file
     that does not open or parse) before ROS starts: an exit status, or None to go on."""
     try:
@@ -226,7 +228,7 @@ def check_cli(argv: list[str], executable: str, summary: str, params: Sequence[P
         print(f"{executable}: cannot start: {ros_args_problem(error)}", file=sys.stderr)
         return 2
     if any(a in ("-h", "--help") for a in extra):
-        print(usage(executable, summary, params))
+        print(usage(executable, summary, params, follows_clock))
         return 0
     try:
         executor_choice(argv)

@@ -372,7 +372,7 @@ world's fixed runs or given start/goal; outcomes on /sim/outcome; /sim/reset sta
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
-    if (status := check_cli(argv, NODE_NAME, SUMMARY, PARAMETERS)) is not None:
+    if (status := check_cli(argv, NODE_NAME, SUMMARY, PARAMETERS, follows_clock=False)) is not None:
         return status
     return run_node(argv, NODE_NAME, SimNode)
 
