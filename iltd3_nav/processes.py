@@ -13,6 +13,10 @@ import subprocess
 import sys
 from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from rclpy.node import Node
 
 
 def init_rclpy_for_a_command() -> None:
@@ -40,7 +44,7 @@ def _interrupt(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
 
-def spin_once(node, timeout_sec: float) -> None:
+def spin_once(node: Node, timeout_sec: float) -> None:
     """``rclpy.spin_once``, with a signal's KeyboardInterrupt held until it returns. Raised inside the spin, it
     could land in Python code that rclpy's C++ calls while taking a message, where pybind11 turns it into
     "RuntimeError: Unable to convert call argument", a traceback instead of a clean stop (a CI run hit it)."""

@@ -17,6 +17,7 @@ file. Any other value refuses to start with one line, like a bad parameter.
 from __future__ import annotations
 
 import difflib
+import re
 import signal
 import sys
 import time
@@ -25,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import rclpy
+import yaml
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
@@ -127,8 +129,6 @@ def params_file_warnings(argv: Sequence[str], node_name: str) -> list[str]:
     """A warning for each ``--params-file`` (after ``--ros-args``) with no section for this node (``node_name``,
     fully qualified): rclpy applies none of such a file's parameters and says nothing, so ``navigatr:`` for
     ``navigator:`` would leave a robot on the defaults."""
-    import yaml
-
     files = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == "--params-file" and _is_ros_argument(argv, i)]
     warnings = []
     for file in files:
@@ -169,8 +169,6 @@ def _node_sections(tree: object, prefix: str = "") -> list[str]:
 
 def _section_matches(section: str, node_name: str) -> bool:
     """rcl's match of a section against a node's full name: ``*`` one name token, ``/**`` any number of them."""
-    import re
-
     regex = re.escape(section).replace(r"/\*\*", "(/[^/]+)*").replace(r"\*", "[^/]+")
     return re.fullmatch(regex, node_name) is not None
 

@@ -35,7 +35,7 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Empty, String
 
 from iltd3_nav.nodes.common import ConfiguredNode, Param, StartupError, check_cli, read_parameters, run_node
-from iltd3_nav.perception import AboveMaxMeaning, ZeroMeaning, yaw_from_quaternion
+from iltd3_nav.perception import AboveMaxMeaning, ZeroMeaning, sector_centers, yaw_from_quaternion
 from iltd3_nav.runtime import ModelError, NavigationPolicy
 from iltd3_nav.safety import (
     Decision,
@@ -296,8 +296,8 @@ class NavigatorNode(ConfiguredNode):
         capped at the model's max range) at the sector's centre bearing, stamped as the scan it came from.
         RViz hides the capped sectors (nothing within max range there)."""
         spec = self.policy.spec
-        width = 2.0 * math.pi / spec.sectors
-        sectors = LaserScan(angle_min=-math.pi + width / 2, angle_max=math.pi - width / 2, angle_increment=width,
+        bearings = sector_centers(spec.sectors)
+        sectors = LaserScan(angle_min=bearings[0], angle_max=bearings[-1], angle_increment=2.0 * math.pi / spec.sectors,
                             range_min=0.0, range_max=spec.max_range)
         sectors.ranges = (self.policy.last_observation[:spec.sectors] * spec.max_range).tolist()
         sectors.header.stamp, sectors.header.frame_id = scan.header.stamp, self.cmd_frame
