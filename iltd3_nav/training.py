@@ -545,13 +545,18 @@ def given_flags(argv: list[str]) -> set[str]:
     return set(vars(probe.parse_args(argv)))
 
 
+def flags(names: list[str]) -> str:
+    """Argument names as the flags a user typed: ``dagger_rounds`` -> ``--dagger-rounds``."""
+    return ", ".join("--" + name.replace("_", "-") for name in names)
+
+
 def main(argv: list[str]) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     given = given_flags(argv)
     if args.resume and (ignored := sorted(given - RESUME_FLAGS)):
         parser.error(f"--resume continues the run with the settings it was started with; "
-                     f"drop {', '.join('--' + name.replace('_', '-') for name in ignored)}")
+                     f"drop {flags(ignored)}")
     minimums = {"episodes": 0 if args.algo == "il" else 1, "demo_steps": 1, "dagger_rounds": 0, "bc_epochs": 1}
     for name, least in minimums.items():  # before minutes of imitation learning, not after
         if getattr(args, name) < least:
@@ -560,7 +565,7 @@ def main(argv: list[str]) -> int:
         parser.error("TensorBoard logs need the tensorboard package (pip install tensorboard); or pass "
                      "--no-tensorboard for the CSV logs only")
     if args.bags and (simulated := sorted(given & {"demo_steps", "execute_noise", "dagger_rounds", "teacher"})):
-        parser.error(f"{', '.join('--' + name.replace('_', '-') for name in simulated)}: the simulator's "
+        parser.error(f"{flags(simulated)}: the simulator's "
                      "demonstrations, which --bags replaces (the bags are the demonstrations; no DAgger rounds)")
     if args.recovery and args.bags:
         parser.error("--recovery cannot be used with --bags: the rule must ride along while the demonstrations are "
