@@ -575,6 +575,7 @@ def main(argv: list[str]) -> int:
                      "--algo il-td3 with simulator demonstrations: no --bags, no --no-warm-start)")
     torch.set_num_threads(1)
     out: Path = args.out
+    trainer: Trainer | None = None
     try:
         if args.resume:
             if not (out / CHECKPOINT_NAME).is_file():
@@ -614,7 +615,7 @@ def main(argv: list[str]) -> int:
         path = trainer.train()
     except (ValueError, FileNotFoundError) as error:
         print(f"iltd3 train: {error}", file=sys.stderr)
-        return 1
+        return 2 if trainer is None else 1  # a bad setting (as argparse's own errors) or a failure in training
     except KeyboardInterrupt:
         print(f"iltd3 train: interrupted; resume with `iltd3 train --resume --out {out}` "
               "from the last checkpoint", file=sys.stderr)

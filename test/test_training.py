@@ -285,15 +285,15 @@ def test_user_mistakes_get_messages_not_tracebacks(tmp_path, capsys):
     assert "no such checkpoint" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--algo", "ppo", "--out", "x"])
-    assert train_main(["--worlds", "train-1", "train-9", "--out", str(tmp_path / "typo"), *TOY]) == 1
+    assert train_main(["--worlds", "train-1", "train-9", "--out", str(tmp_path / "typo"), *TOY]) == 2
     assert "unknown world 'train-9'" in capsys.readouterr().err and not (tmp_path / "typo").exists()
-    assert train_main(["--algo", "td3", "--il-lstm", "--out", str(tmp_path / "td3"), *TOY]) == 1
+    assert train_main(["--algo", "td3", "--il-lstm", "--out", str(tmp_path / "td3"), *TOY]) == 2
     assert "td3 has none" in capsys.readouterr().err
     for no_warm_start in (["--no-warm-start"], ["--bags", "x.npz"], ["--algo", "td3"]):
         with pytest.raises(SystemExit):
             train_main(["--critic-warmup", "100", *no_warm_start, "--out", str(tmp_path / "warmup")])
         assert "has no warm start" in capsys.readouterr().err
-    assert train_main(["--critic-warmup", "100", "--worlds", "train-9", "--out", str(tmp_path / "warm")]) == 1
+    assert train_main(["--critic-warmup", "100", "--worlds", "train-9", "--out", str(tmp_path / "warm")]) == 2
     assert "unknown world" in capsys.readouterr().err, "il-td3 from the simulator takes --critic-warmup"
     with pytest.raises(SystemExit):
         train_main(["--resume", "--lr", "1e-3", "--num-envs", "4", "--out", str(tmp_path / "nothing")])
