@@ -548,6 +548,8 @@ class NavigationPolicy:
     def decide(self, obs: np.ndarray, stamp: float, held: bool = False) -> np.ndarray:
         """Normalised action in [-1, 1]^2 for a normalised observation (spec.size,) taken at ``stamp`` (s);
         ``held``: as in ``act``."""
+        if not math.isfinite(stamp):  # it would become the step grid's origin and fail every later call
+            raise ValueError(f"stamp must be a finite time in seconds, got {stamp}")
         x = np.array(obs, dtype=np.float32)  # a copy: it may be held as the last scan over skipped boundaries
         crossed = self._crossed(stamp)
         if crossed and self._committed is not None:

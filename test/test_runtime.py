@@ -1,5 +1,6 @@
 """Runtime: history sampled at the model's control period whatever the scan rate; clear errors for bad files."""
 
+import io
 import json
 import math
 import shutil
@@ -13,8 +14,9 @@ from test_export import SMALL, SMALL_FF, il_td3_networks, observations, referenc
 
 from iltd3_nav.export import export_policy, export_random_policy
 from iltd3_nav.models import Actor, Critic, NetworkConfig
-from iltd3_nav.perception import abstract_scan, goal_features, normalize_observation
-from iltd3_nav.runtime import ModelError, NavigationPolicy, NumpyStep, TorchScriptStep
+from iltd3_nav.perception import ObservationSpec, abstract_scan, goal_features, normalize_observation
+from iltd3_nav.runtime import ModelError, NavigationPolicy, NumpyStep, TorchScriptStep, fuse, is_exported_model
+from iltd3_nav.sim.robot import ActionLimits
 
 ENGINE_ATOL = 1e-5
 """How close the numpy decision step must stay to the TorchScript module (float32 sums in another order)."""
@@ -112,6 +114,81 @@ def test_a_gap_longer_than_the_history_re_anchors_the_step_grid(lstm_policy):
     np.testing.assert_allclose(policy.decide(obs[4], 1.16), expected(np.concatenate([held, obs[[2, 4]]])), atol=1e-6)
 
 
+def test_a_stamp_more_than_a_period_back_restarts_the_history(lstm_policy):
+    """1.5 periods before the open step is a clock jump, not a reordered scan: the history starts again."""
+    policy, expected = lstm_policy
+    obs = observations(4, seed=14)
+    for i in range(3):
+        policy.decide(obs[i], 0.1 * i)  # step 2 opened at 0.2
+    np.testing.assert_allclose(policy.decide(obs[3], 0.05), expected(obs[3:4]), atol=1e-6)
+
+
+def test_a_skipped_boundary_keeps_the_step_grid(lstm_policy):
+    """A scan two periods after the last opens the step after the skipped one, and the grid stays t0 + kT: the
+    next scan one period later opens exactly one more step."""
+    policy, expected = lstm_policy
+    obs = observations(4, seed=15)
+    policy.decide(obs[0], 0.0)
+    np.testing.assert_allclose(policy.decide(obs[1], 0.2), expected(obs[[0, 0, 1]]), atol=1e-6)
+    np.testing.assert_allclose(policy.decide(obs[2], 0.3), expected(obs[[0, 0, 1, 2]]), atol=1e-6)
+    np.testing.assert_allclose(policy.decide(obs[3], 0.35), expected(obs[[0, 0, 1, 3]]), atol=1e-6)
+
+
+def test_a_non_finite_stamp_is_refused_and_leaves_the_history_as_it_was(lstm_policy):
+    """A NaN stamp would become the step grid's origin and break every later call with an unrelated error."""
+    policy, expected = lstm_policy
+    obs = observations(2, seed=20)
+    policy.decide(obs[0], 0.0)
+    for stamp in (math.nan, math.inf):
+        with pytest.raises(ValueError, match="stamp must be a finite time"):
+            policy.decide(obs[1], stamp)
+    np.testing.assert_allclose(policy.decide(obs[1], 0.1), expected(obs[[0, 1]]), atol=1e-6)
+
+
+def test_decide_keeps_its_own_copy_of_the_observation(lstm_policy):
+    """A caller that refills one buffer for every scan must not rewrite the scan held over skipped boundaries, nor
+    the last observation already handed out."""
+    policy, expected = lstm_policy
+    obs = observations(3, seed=16)
+    buffer = obs[0].copy()
+    policy.decide(buffer, 0.0)
+    buffer[:] = obs[1]
+    policy.decide(buffer, 0.1)
+    seen = policy.last_observation
+    buffer[:] = obs[2]
+    np.testing.assert_array_equal(seen, obs[1])
+    np.testing.assert_allclose(policy.decide(buffer, 0.3), expected(obs[[0, 1, 1, 2]]), atol=1e-6)
+
+
+def test_reset_forgets_the_last_observation_and_q_values(policy):
+    obs = observations(2, seed=17)
+    policy.decide(obs[0], 0.0)
+    policy.decide(obs[1], 0.1)
+    np.testing.assert_array_equal(policy.last_observation, obs[1])
+    assert policy.last_q.shape == (2,)
+    policy.reset()
+    assert policy.last_observation is None and policy.last_q.size == 0
+
+
+def test_a_clock_jump_back_restarts_the_recovery_rule_too(tmp_path):
+    """A reset sim clock or a replayed bag: the rule's timers are stamps on the old clock, so a rule that kept them
+    would go on turning (or never turn) for as long as the old clock was ahead."""
+    from iltd3_nav.recovery import RecoveryConfig
+
+    path = export_random_policy(tmp_path / "r.pt", recovery=RecoveryConfig())
+    jumped, fresh = NavigationPolicy.load(path), NavigationPolicy.load(path)
+    for policy in (jumped, fresh):
+        policy._decision = StandingStep(policy._decision)
+    obs = observations(1, seed=18)[0]
+    for k in range(40):  # 1 s at 40 Hz from t = 100 s: turning from 100.9 s until 102.4 s
+        jumped.decide(obs, 100.0 + 0.025 * k)
+    assert jumped.recovering, "the test needs the rule to act before the jump"
+    after = [(jumped.decide(obs, 0.025 * k).tolist(), jumped.recovering) for k in range(60)]
+    expected = [(fresh.decide(obs, 0.025 * k).tolist(), fresh.recovering) for k in range(60)]
+    assert after == expected
+    assert [k for k, (_, recovering) in enumerate(after) if recovering] == list(range(36, 60))
+
+
 def test_copies_share_the_model_but_not_the_history_or_the_rule(tmp_path):
     from iltd3_nav.recovery import RecoveryConfig
 
@@ -165,6 +242,48 @@ def test_act_observes_with_the_models_max_range_and_the_lidar_mounting(tmp_path,
                                                                  policy.spec))
     assert policy.spec.max_range == 5.0 and seen[0][:36].max() == 1.0  # the open side reads 5 m
     assert not np.array_equal(sectors, abstract_scan(*scan, max_range=5.0))  # the mounting mattered
+
+
+def test_act_observes_the_goal_from_the_pose_with_the_chosen_range_encodings(tmp_path, monkeypatch):
+    """act() passes the whole pose (position and heading) and the driver's range encodings on to perception."""
+    policy = NavigationPolicy.load(export_random_policy(tmp_path / "p.pt"))
+    seen = []
+    decide = policy.decide
+    monkeypatch.setattr(policy, "decide", lambda obs, stamp, held=False: seen.append(obs) or decide(obs, stamp, held))
+    ranges = np.full(360, 2.0, np.float32)
+    ranges[:90] = 0.0  # a driver that writes 0.0 for "no return"
+    ranges[90:180] = 20.0  # and garbage beyond range_max
+    scan = (ranges, -math.pi, 2 * math.pi / 360, 0.1, 10.0)
+    pose, goal = (1.0, -2.0, 0.7), (3.0, 1.0)
+    policy.act(*scan, pose=pose, goal=goal, stamp=0.0, zero_means="no_return", above_max_means="invalid")
+    sectors = abstract_scan(*scan, max_range=5.0, zero_means="no_return", above_max_means="invalid")
+    np.testing.assert_array_equal(seen[0], normalize_observation(sectors, *goal_features(*pose, *goal), policy.spec))
+    assert not np.array_equal(sectors, abstract_scan(*scan, max_range=5.0)), "the encodings mattered"
+    assert goal_features(*pose, *goal) != goal_features(0.0, 0.0, 0.0, *goal), "the pose mattered"
+
+
+def test_the_recovery_rule_uses_the_models_observation_limits_and_scan(tmp_path):
+    """A model with 24 sectors and a 1 m/s, 2 rad/s robot: the rule reads the model's sectors (not 36), judges
+    standing in the model's speeds, and turns to the open side of the scan it is given (here the right)."""
+    from iltd3_nav.recovery import RecoveryConfig
+
+    spec, limits = ObservationSpec(sectors=24, max_range=3.5), ActionLimits(v_min=0.0, v_max=1.0, w_max=2.0)
+    network = NetworkConfig(obs_dim=spec.size, hidden=(16,))
+    torch.manual_seed(3)
+    path = export_policy(tmp_path / "r.pt", algorithm="td3", actors=[Actor(network)], critic=None, network=network,
+                         observation=spec, action_limits=limits, recovery=RecoveryConfig())
+    ranges = np.where(np.arange(360) < 180, 4.0, 0.4)  # open on the right (bearings -pi..0), near on the left
+    scan = (ranges, -math.pi, 2 * math.pi / 360, 0.1, 10.0)
+    standing = NavigationPolicy.load(path)
+    standing._decision = StandingStep(standing._decision)  # v = v_min = 0
+    commands = [standing.act(*scan, pose=(0, 0, 0), goal=(3, 0), stamp=0.025 * k) for k in range(40)]
+    assert [k for k, (_, w) in enumerate(commands) if w == pytest.approx(-2.0)] == [36, 37, 38, 39]
+    assert commands[35][1] == pytest.approx(0.3 * 2.0)
+    creeping = NavigationPolicy.load(path)
+    creeping._decision = StandingStep(creeping._decision, proposal=(-0.85, 0.0))  # 0.075 m/s: faster than 0.05
+    for k in range(80):
+        v, _ = creeping.act(*scan, pose=(0, 0, 0), goal=(3, 0), stamp=0.025 * k)
+        assert v == pytest.approx(0.075) and not creeping.recovering
 
 
 def rewrite_metadata(src, dst, drop=(), **changes):
@@ -223,6 +342,92 @@ def test_bad_model_files_raise_model_error_naming_the_file(tmp_path):
             NavigationPolicy.load(tmp_path / name)
         assert str(tmp_path / name) in str(error.value)
         assert isinstance(error.value, ValueError)
+
+
+def replace_member(src, dst, name, data: bytes):
+    """A copy of an exported model with the extra file ``name`` replaced by ``data``."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            zout.writestr(item, data if item.filename.endswith(f"extra/{name}") else zin.read(item))
+    return dst
+
+
+def test_unusable_metadata_raises_model_error_naming_the_file_and_the_problem(tmp_path):
+    good = export_random_policy(tmp_path / "good.pt")
+    observation = ObservationSpec(sectors=35).to_dict()
+    cases = {
+        "version1.pt": (dict(format_version=1), "model format version 1 is not supported"),
+        "no-history.pt": (dict(drop=("history",)), "metadata lacks 'history'"),
+        "zero-period.pt": (dict(control_period=0.0), "control_period 0.0 is not a positive number"),
+        "endless-period.pt": (dict(control_period=math.inf), "control_period inf is not a positive number"),
+        "half-history.pt": (dict(history=4.5), "history 4.5 in the metadata does not match the network's H = 4"),
+        "sectors.pt": (dict(observation=observation), "built for 38 inputs, the observation it describes has 37"),
+        "sectors-only.pt": (dict(observation=observation, drop=("network",)), "does not run with its metadata"),
+    }
+    for name, (changes, _) in cases.items():
+        rewrite_metadata(good, tmp_path / name, **changes)
+    raw = {"not-json.pt": ("metadata.json", b"{format_version: 3", "metadata.json is not valid JSON"),
+           "list.pt": ("metadata.json", b"[2, 3]", "model format version None is not supported"),
+           "npz.pt": ("numpy_step.npz", b"not an npz", "its numpy_step.npz is unreadable")}
+    for name, (member, data, _) in raw.items():
+        replace_member(good, tmp_path / name, member, data)
+    expectations = {name: message for name, (_, message) in cases.items()} | {n: m for n, (_, _, m) in raw.items()}
+    for name, message in expectations.items():
+        with pytest.raises(ModelError, match=message) as error:
+            NavigationPolicy.load(tmp_path / name)
+        assert str(tmp_path / name) in str(error.value)
+
+
+def test_a_numpy_step_of_an_unknown_layout_is_fused_again_from_the_module(tmp_path):
+    """A file from a newer exporter whose stored arrays this runtime cannot read runs on the step fused from its
+    module (needs torch), never on arrays it would misread."""
+    good = export_random_policy(tmp_path / "good.pt", seed=2)
+    with zipfile.ZipFile(good) as archive:
+        member = next(n for n in archive.namelist() if n.endswith("extra/numpy_step.npz"))
+        with np.load(io.BytesIO(archive.read(member))) as stored:
+            arrays = {name: stored[name] for name in stored.files}
+    arrays["layout"] = np.array(json.dumps({**json.loads(str(arrays["layout"])), "version": 99}))
+    arrays["obs_weight"] = np.zeros_like(arrays["obs_weight"])  # what a misreading would run on
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    newer = replace_member(good, tmp_path / "newer.pt", "numpy_step.npz", buffer.getvalue())
+    ours, reference = NavigationPolicy.load(newer), NavigationPolicy.load(good)
+    for t, obs in enumerate(observations(20, seed=19)):
+        np.testing.assert_array_equal(ours.decide(obs, 0.1 * t), reference.decide(obs, 0.1 * t))
+
+
+def test_an_unknown_engine_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="unknown engine 'onnx'"):
+        NavigationPolicy.load(export_random_policy(tmp_path / "p.pt"), engine="onnx")
+
+
+def test_only_files_iltd3_export_wrote_count_as_exported_models(tmp_path):
+    good = export_random_policy(tmp_path / "good.pt")
+    plain = tmp_path / "plain.pt"  # TorchScript without the metadata
+    torch.jit.save(torch.jit.script(torch.nn.Linear(2, 2)), str(plain))
+    checkpoint = tmp_path / "checkpoint.pt"
+    torch.save({"actor": torch.nn.Linear(2, 2).state_dict()}, checkpoint)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a model")
+    assert is_exported_model(good)
+    for other in (plain, checkpoint, garbage, tmp_path / "missing.pt", tmp_path):
+        assert not is_exported_model(other), other
+
+
+def test_the_load_time_check_refuses_a_numpy_step_that_does_not_reproduce_the_module(tmp_path):
+    """What stands between a file exported before the numpy step (fused at load) and a robot driving on a
+    misfused step: a wrong recurrent weight only shows from the second step on, a wrong action layer of a model
+    without a critic only in the action."""
+    module = torch.jit.load(str(export_random_policy(tmp_path / "p.pt", algorithm="td3-lstm", seed=4)))
+    arrays, layout = fuse(module)
+    reference = TorchScriptStep(module)
+    NumpyStep(arrays, layout).check(reference)  # the true fusion passes
+    last = max((k for k in arrays if k.startswith("group0.") and k.endswith(".bias")),
+               key=lambda k: int(k.split(".")[1]))
+    for name in ("w_hh", last):
+        wrong = {**arrays, name: arrays[name] + np.float32(0.1)}
+        with pytest.raises(ValueError, match="does not reproduce this model's TorchScript module"):
+            NumpyStep(wrong, layout).check(reference)
 
 
 def test_a_copied_model_still_loads(tmp_path):
