@@ -20,6 +20,7 @@ from iltd3_nav.perception import (
     normalize_observation,
     sector_centers,
     wrap_angle,
+    yaw_from_quaternion,
 )
 
 FULL_CIRCLE = 2 * math.pi
@@ -149,6 +150,13 @@ def test_batched_scans_match_single_scans() -> None:
         dict(ranges=np.ones(10), angle_increment=0.0),
         dict(ranges=np.ones(10), angle_increment=float("nan")),
         dict(ranges=np.ones(10), angle_increment=0.01, range_max=0.0),
+        dict(ranges=np.ones(10), angle_increment=0.01, range_min=1.0, range_max=1.0),
+        dict(ranges=np.ones(10), angle_increment=0.01, range_min=-0.1),
+        dict(ranges=np.ones(10), angle_increment=1e308),  # the last bearing overflows to inf
+        dict(ranges=np.ones(10), angle_increment=0.01, yaw_offset=float("nan")),  # every sector unseen: open
+        dict(ranges=np.ones(10), angle_increment=0.01, max_range=0.0),
+        dict(ranges=np.ones(10), angle_increment=0.01, max_range=float("inf")),
+        dict(ranges=np.ones(10), angle_increment=0.01, sectors=0),
     ],
 )
 def test_unusable_geometry_raises_a_scan_error(geometry: dict) -> None:
@@ -157,11 +165,75 @@ def test_unusable_geometry_raises_a_scan_error(geometry: dict) -> None:
         abstract_scan(args.pop("ranges"), **args)
 
 
+def test_beams_exactly_at_the_sensor_limits_are_distances() -> None:
+    """Only values below range_min are invalid and only values above range_max are "no return": a beam reading
+    range_min or range_max exactly is that distance (values exact in float32, as LaserScan carries them)."""
+    at_limits = np.array([0.125, 8.0], dtype=np.float32)
+    np.testing.assert_array_equal(classify_ranges(at_limits, 0.125, 8.0, max_range=15.0), [0.125, 8.0])
+    np.testing.assert_array_equal(classify_ranges(at_limits, 0.125, 8.0, 5.0, above_max_means="invalid"), [0.125, 5.0])
+    out = abstract_scan(np.full(360, 0.125), -math.pi, FULL_CIRCLE / 360, 0.125, 8.0, max_range=5.0,
+                        invalid_value=3.0)
+    assert np.all(out == 0.125)  # an obstacle at range_min, not a sector of invalid beams
+
+
 def test_a_single_beam_needs_no_increment() -> None:
     """One beam (a range finder through a range-to-scan converter, which writes angle_increment 0) has no
     spacing to check: it lands in its sector, and the others read as uncovered (max_range)."""
     out = abstract_scan(np.array([1.0]), 0.0, 0.0, 0.1, 10.0, max_range=5.0)
     assert out[18] == pytest.approx(1.0) and np.count_nonzero(out < 5.0) == 1
+
+
+def test_one_lidar_geometry_is_binned_anew_for_each_yaw_offset_and_sector_count() -> None:
+    """The binning is cached per geometry: a second mounting or sector count of the same lidar must not reuse
+    the first one's sectors."""
+    ranges = scan_with_obstacle(720, math.radians(5.0), 1.5)
+    geometry = (-math.pi, FULL_CIRCLE / 720, 0.1, 10.0)
+    for lidar_x_offset in (0.0, 0.1):  # the centred lidar's cached layout and the offset one's cached directions
+        def seen(bearing: float, offset: float = lidar_x_offset) -> float:  # from the centre, for a 1.5 m return
+            return math.hypot(1.5 * math.cos(bearing) + offset, 1.5 * math.sin(bearing))
+
+        straight = abstract_scan(ranges, *geometry, max_range=5.0, lidar_x_offset=lidar_x_offset)
+        assert straight[18] == pytest.approx(seen(math.radians(5.0))) and np.count_nonzero(straight < 5.0) == 1
+        turned = abstract_scan(ranges, *geometry, max_range=5.0, lidar_x_offset=lidar_x_offset, yaw_offset=math.pi)
+        assert turned[0] == pytest.approx(seen(math.radians(185.0))) and np.count_nonzero(turned < 5.0) == 1
+        coarse = abstract_scan(ranges, *geometry, max_range=5.0, lidar_x_offset=lidar_x_offset, sectors=8)
+        assert coarse.shape == (8,) and coarse[4] == pytest.approx(seen(math.radians(5.0)))
+        assert np.count_nonzero(coarse < 5.0) == 1
+
+
+def test_a_rotated_lidar_ahead_of_the_base_centre_is_seen_from_the_centre() -> None:
+    """Both parts of the mounting at once: a lidar 0.2 m ahead of the centre and turned 90 deg left sees the
+    robot's front at its own -90 deg; the obstacle 1 m from it there is 1.2 m ahead of the centre."""
+    ranges = scan_with_obstacle(1800, math.radians(-90.0), 1.0)
+    out = abstract_scan(ranges, -math.pi, FULL_CIRCLE / 1800, 0.1, 10.0, max_range=5.0, yaw_offset=math.pi / 2,
+                        lidar_x_offset=0.2)
+    assert out[18] == pytest.approx(1.2)
+    assert np.all(np.delete(out, 18) == 5.0)
+    alone = np.where(np.isinf(ranges), np.nan, ranges * 4.9)  # one return among invalid beams, 4.9 m from the lidar
+    far = abstract_scan(alone, -math.pi, FULL_CIRCLE / 1800, 0.1, 10.0, max_range=5.0, yaw_offset=math.pi / 2,
+                        lidar_x_offset=0.2)
+    assert far[18] == 5.0  # 5.1 m from the centre: capped at P_max
+
+
+def test_a_lidar_offset_moves_returns_but_not_the_directions_without_one() -> None:
+    """A beam without a return keeps its bearing from the lidar: a 90-degree lidar ahead of the centre that sees
+    nothing covers the sectors it covers when centred, no fewer (the uncovered ones read uncovered_value)."""
+    beams = 90  # [-45, +45) deg: sectors 13..22
+    geometry = (-math.pi / 4, (math.pi / 2) / beams, 0.1, 10.0)
+    nothing = np.full(beams, np.inf)
+    centred = abstract_scan(nothing, *geometry, max_range=5.0, uncovered_value=0.0)
+    assert np.array_equal(np.flatnonzero(centred), np.arange(13, 23))
+    np.testing.assert_array_equal(abstract_scan(nothing, *geometry, max_range=5.0, uncovered_value=0.0,
+                                                lidar_x_offset=0.2), centred)
+
+
+def test_yaw_from_quaternion_is_the_heading_whatever_the_tilt() -> None:
+    for yaw in (0.0, 0.4, -1.2, 2.9, -2.9):
+        assert yaw_from_quaternion(0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)) == pytest.approx(yaw)
+        roll = 0.3  # the base rolled on uneven ground: q = q_yaw * q_roll, the heading is still yaw
+        x, y = math.cos(yaw / 2) * math.sin(roll / 2), math.sin(yaw / 2) * math.sin(roll / 2)
+        z, w = math.sin(yaw / 2) * math.cos(roll / 2), math.cos(yaw / 2) * math.cos(roll / 2)
+        assert yaw_from_quaternion(x, y, z, w) == pytest.approx(yaw)
 
 
 def test_goal_features_in_the_robot_frame() -> None:
@@ -186,6 +258,18 @@ def test_normalised_observation_layout() -> None:
     assert ObservationSpec.from_dict(spec.to_dict()) == spec
     with pytest.raises(ValueError, match="36 sectors"):
         normalize_observation(np.ones(12), 1.0, 0.0, spec)
+
+
+def test_normalisation_keeps_every_entry_in_range() -> None:
+    """Ranges beyond max_range (or negative) clip to [0, 1], distances beyond the scale to 1, and an unwrapped
+    goal angle is wrapped before it is divided by pi: on the robot's scalar path and the batch path alike."""
+    spec = ObservationSpec(sectors=4, max_range=5.0, goal_distance_scale=10.0)
+    ranges = np.array([7.0, -1.0, 2.5, 5.0])
+    expected = np.array([1.0, 0.0, 0.5, 1.0, 1.0, -0.5], dtype=np.float32)
+    np.testing.assert_allclose(normalize_observation(ranges, 15.0, 1.5 * math.pi, spec), expected, atol=1e-6)
+    batch = normalize_observation(np.stack([ranges, ranges]), np.array([15.0, 15.0]),
+                                  np.array([1.5 * math.pi, -2.5 * math.pi]), spec)
+    np.testing.assert_allclose(batch, [expected, expected], atol=1e-6)
 
 
 def test_the_robots_scalar_path_gives_the_simulators_values() -> None:
