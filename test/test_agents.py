@@ -1,14 +1,17 @@
 """Agents: replay windows respect episodes, the TD3 target on a hand-made batch, IL-TD3 selection, smoke runs."""
 
+import copy
+import math
+
 import numpy as np
 import pytest
 import torch
 from torch import nn
 
-from iltd3_nav.agents.bc import Demonstrations, actor_driver, train_bc
-from iltd3_nav.agents.config import AgentConfig
+from iltd3_nav.agents.bc import Demonstrations, actor_driver, collect_demonstrations, imitation_loss, train_bc
+from iltd3_nav.agents.config import AgentConfig, network_configs
 from iltd3_nav.agents.replay import Batch, HistoryWindow, ReplayBuffer, episode_windows
-from iltd3_nav.agents.td3 import ActorCritic
+from iltd3_nav.agents.td3 import ActorCritic, with_exploration_noise
 from iltd3_nav.models import Actor, NetworkConfig
 
 SMALL = {"hidden": (32, 32), "lstm_hidden": 8, "history": 3, "learning_starts": 0}
@@ -106,6 +109,7 @@ def hand_batch() -> Batch:
 
 
 def test_td3_target_on_a_hand_made_batch():
+    torch.manual_seed(0)  # the noise checks below fail for about 1 in 30 draws of the 6 smoothing samples
     agent = ActorCritic(AgentConfig(algorithm="td3", policy_noise=10.0, noise_clip=0.5, reward_scale=0.01,
                                     **SMALL))
     agent.critic_targets = nn.ModuleList([Constant(4.0), Constant(2.5)])
@@ -367,8 +371,25 @@ def test_il_regularization_anchors_the_actor_loss_to_the_il_actor():
     assert all(p.grad is None or not p.grad.abs().sum() for p in il.parameters()), "the IL actor stays frozen"
 
 
+def test_the_il_regularised_actor_gradient_treats_the_q_scale_as_a_constant():
+    """TD3+BC's lambda = alpha / mean|Q| is a number, not a gradient path: with it differentiated, a batch of
+    same-sign Q would give the Q term no gradient at all."""
+    torch.manual_seed(0)
+    il = Actor(NetworkConfig(hidden=(32, 32)))
+    agent = ActorCritic(AgentConfig(algorithm="il-td3", il_regularization=2.5, **SMALL), il_actor=il)
+    buffer = ReplayBuffer(2, 100, 38, 2, history=3)
+    demonstrations().fill(buffer)
+    batch = buffer.sample(16)
+    weights = list(agent.actor.parameters())
+    action = agent.actor(batch.seq, batch.valid)
+    q = agent.critics[0](batch.seq, batch.valid, action)
+    expected = -2.5 * q.mean() / q.abs().mean().item() + ((action - il(batch.seq, batch.valid).detach()) ** 2).mean()
+    for got, want in zip(torch.autograd.grad(agent.actor_loss(batch), weights),
+                         torch.autograd.grad(expected, weights), strict=True):
+        torch.testing.assert_close(got, want)
+
+
 def test_a_recovery_rule_rides_along_while_recording_and_its_steps_are_not_cloned():
-    from iltd3_nav.agents.bc import collect_demonstrations
     from iltd3_nav.recovery import RotateRecovery
     from iltd3_nav.sim.dwa import teaching_dwa
     from iltd3_nav.sim.env import VecNavEnv
@@ -389,3 +410,354 @@ def test_a_recovery_rule_rides_along_while_recording_and_its_steps_are_not_clone
     assert kept.sum() == 2 * 15 and np.array_equal(demos.labels()[kept], demos.action[~demos.recovering])
     plain = collect_demonstrations(teaching_dwa(), env, 3, seed=0, progress=False)
     assert plain.recovering is None and plain.cloned().all()
+
+
+def test_exploration_noise_has_the_configured_std_and_is_clipped_to_the_action_box():
+    action = np.zeros((4000, 2), np.float32)
+    noisy = with_exploration_noise(action, 0.2, np.random.default_rng(0))
+    assert noisy.dtype == np.float32 and abs(noisy.std() - 0.2) < 0.01 and abs(noisy.mean()) < 0.01
+    edge = with_exploration_noise(np.full((4000, 2), 0.95, np.float32), 0.2, np.random.default_rng(0))
+    assert edge.max() == 1.0 and (edge == 1.0).mean() > 0.3 and edge.min() >= -1.0
+
+
+def test_explore_executes_the_proposal_plus_the_configured_noise():
+    torch.manual_seed(0)
+    agent = ActorCritic(AgentConfig(algorithm="td3", exploration_noise=0.3, **SMALL))
+    seq, valid = torch.randn(5, 1, 38), torch.ones(5, 1, dtype=torch.bool)
+    executed, use_il, proposal = agent.explore(seq, valid, np.random.default_rng(7))
+    np.testing.assert_array_equal(proposal, agent.actor(seq, valid).detach().numpy())
+    np.testing.assert_array_equal(executed, with_exploration_noise(proposal, 0.3, np.random.default_rng(7)))
+    assert not use_il.any() and not np.allclose(executed, proposal)
+
+
+def test_il_td3_gives_a_q_tie_to_the_il_actor():
+    """As the exported policy does (argmax over [IL, TD3] picks the first)."""
+    torch.manual_seed(0)
+    agent = ActorCritic(AgentConfig(algorithm="il-td3", **SMALL), il_actor=Steady(0.5))
+    agent.critics[0] = Constant(1.0)
+    action, use_il = agent.propose(torch.randn(4, 3, 38), torch.ones(4, 3, dtype=torch.bool))
+    assert use_il.all()
+    torch.testing.assert_close(action, torch.full((4, 2), 0.5))
+
+
+def huber(d: torch.Tensor) -> torch.Tensor:
+    return torch.where(d.abs() < 1, 0.5 * d ** 2, d.abs() - 0.5)
+
+
+def test_critic_loss_is_the_sum_over_both_critics_of_the_mean_smooth_l1_to_the_target():
+    torch.manual_seed(0)
+    agent = ActorCritic(AgentConfig(algorithm="td3", reward_scale=0.01, **SMALL))
+    agent.critic_targets = nn.ModuleList([Constant(4.0), Constant(2.5)])
+    seq, valid = torch.randn(4, 1, 38), torch.ones(4, 1, dtype=torch.bool)
+    # y = [3.475, -2, 2.475, 0]: errors beyond 1 (linear part) and near 0 (quadratic part)
+    batch = Batch(seq, valid, torch.rand(4, 2), torch.tensor([100.0, -200.0, 0.0, 0.0]), seq, valid,
+                  torch.tensor([0.0, 1.0, 0.0, 1.0]))
+    y = torch.tensor([1.0 + 0.99 * 2.5, -2.0, 0.99 * 2.5, 0.0])
+    with torch.no_grad():
+        q1, q2 = (q(seq, valid, batch.action) for q in agent.critics)
+    stats = agent.update(batch)
+    expected = huber(q1 - y).mean() + huber(q2 - y).mean()
+    assert stats["critic_loss"] == pytest.approx(expected.item(), rel=1e-5)
+    assert stats["q"] == pytest.approx(q1.mean().item(), rel=1e-5, abs=1e-6)
+
+
+def test_targets_start_as_copies_of_the_online_networks():
+    torch.manual_seed(0)
+    agent = ActorCritic(AgentConfig(algorithm="td3", **SMALL))
+    for target, online in ((agent.actor_target, agent.actor), (agent.critic_targets, agent.critics)):
+        assert all(torch.equal(a, b) for a, b in zip(parameters(target), parameters(online), strict=True))
+        assert all(not p.requires_grad for p in target.parameters())
+
+
+def test_every_step_uses_only_its_own_gradients():
+    """A copy of the agent with its leftover gradients cleared takes exactly the same next steps: neither the
+    critic step (after the actor loss backpropagated into Q1) nor the actor step accumulates old gradients."""
+    torch.manual_seed(0)
+    agent = ActorCritic(AgentConfig(algorithm="td3", batch_size=8, **SMALL))
+    buffer = ReplayBuffer(1, 50, 38, 2, history=1, seed=0)
+    rng = np.random.default_rng(0)
+    for step in range(20):
+        obs = rng.uniform(-1, 1, (1, 38)).astype(np.float32)
+        buffer.add(obs, rng.uniform(-1, 1, (1, 2)), rng.normal(size=1), obs, np.array([False]), np.array([step]))
+    for _ in range(2):  # the second update steps the actor
+        agent.update(buffer.sample(8))
+    fresh = copy.deepcopy(agent)
+    for p in [*fresh.actor.parameters(), *fresh.critics.parameters()]:
+        p.grad = None
+    for seed in (1, 2):  # a critic-only step, then one with the actor's
+        batch = buffer.sample(8)
+        for a in (agent, fresh):
+            torch.manual_seed(seed)
+            a.update(batch)
+    for mine, theirs in ((agent.critics, fresh.critics), (agent.actor, fresh.actor)):
+        for a, b in zip(parameters(mine), parameters(theirs), strict=True):
+            torch.testing.assert_close(a, b)
+
+
+def test_a_restored_agent_continues_exactly_as_the_original():
+    torch.manual_seed(0)
+    config = AgentConfig(algorithm="td3", batch_size=8, critic_warmup=4, **SMALL)
+    agent = ActorCritic(config)
+    buffer = ReplayBuffer(1, 50, 38, 2, history=1, seed=0)
+    rng = np.random.default_rng(0)
+    for step in range(20):
+        obs = rng.uniform(-1, 1, (1, 38)).astype(np.float32)
+        buffer.add(obs, rng.uniform(-1, 1, (1, 2)), rng.normal(size=1), obs, np.array([False]), np.array([step]))
+    agent.update(buffer.sample(8))
+    agent.warm_start(Actor(agent.network_configs["actor"]))  # held until update 5
+    for _ in range(2):
+        agent.update(buffer.sample(8))
+    agent.critic_targets[0].head[0].bias.add_(1.0)  # targets that differ from the online critics
+    restored = ActorCritic(config)
+    restored.load_state_dict(copy.deepcopy(agent.state_dict()))  # a copy, as from a file: no shared Adam moments
+    assert restored.updates == 3
+    batches = [buffer.sample(8) for _ in range(4)]
+    stats = []
+    for a in (agent, restored):
+        torch.manual_seed(1)
+        stats.append([a.update(batch) for batch in batches])  # updates 4 (held), 5 (held), 6 (actor), 7
+    np.testing.assert_array_equal(np.isnan([s["actor_loss"] for s in stats[1]]), [True, True, False, True])
+    for mine, theirs in zip(*stats, strict=True):
+        assert mine == pytest.approx(theirs, nan_ok=True)
+    for net in ("actor", "critics", "actor_target", "critic_targets"):
+        for a, b in zip(parameters(getattr(agent, net)), parameters(getattr(restored, net)), strict=True):
+            torch.testing.assert_close(a, b)
+
+
+def test_warm_start_holds_the_actor_for_the_warm_up_counted_from_then():
+    torch.manual_seed(0)
+    agent = ActorCritic(AgentConfig(algorithm="td3", batch_size=4, critic_warmup=4, **SMALL))
+    buffer = ReplayBuffer(1, 20, 38, 2, history=1, seed=0)
+    for step in range(8):
+        buffer.add(np.full((1, 38), step / 8, np.float32), np.zeros((1, 2)), np.ones(1), np.zeros((1, 38)),
+                   np.array([False]), np.array([step]))
+    for _ in range(2):
+        agent.update(buffer.sample(4))
+    agent.warm_start(Actor(agent.network_configs["actor"]))
+    actor_target, critic_targets = parameters(agent.actor_target), parameters(agent.critic_targets)
+    held = [np.isnan(agent.update(buffer.sample(4))["actor_loss"]) for _ in range(4)]  # updates 3..6
+    assert all(torch.equal(a, b) for a, b in zip(parameters(agent.actor_target), actor_target, strict=True))
+    assert all(not torch.equal(a, b) for a, b in zip(parameters(agent.critic_targets), critic_targets, strict=True)
+               ), "the critic targets follow the critics while the actor is held"
+    held += [np.isnan(agent.update(buffer.sample(4))["actor_loss"]) for _ in range(2)]  # updates 7, 8
+    assert held == [True, True, True, True, True, False]
+
+
+def test_sampled_actions_rewards_and_flags_belong_to_the_sampled_transition():
+    """Every field of a sampled row is read from the same env and slot, and sampling reaches every env and every
+    slot still held (the newest included), no more: 3 envs x 5 slots (capacity 14 rounds up), serials 3..7 kept."""
+    buffer = ReplayBuffer(num_envs=3, capacity=14, obs_dim=38, act_dim=2, history=2, seed=0)
+    for serial in range(8):
+        obs = np.zeros((3, 38), np.float32)
+        obs[:, 0], obs[:, 1] = serial, np.arange(3)
+        buffer.add(obs, np.stack([np.full(3, serial), np.arange(3)], 1), 10 * serial + np.arange(3), obs + 0.5,
+                   (serial + np.arange(3)) % 3 == 0, np.full(3, serial))
+    assert len(buffer) >= 14
+    batch = buffer.sample(400)
+    serial, env = batch.seq[:, -1, 0], batch.seq[:, -1, 1]
+    torch.testing.assert_close(batch.action, torch.stack([serial, env], 1))
+    torch.testing.assert_close(batch.reward, 10 * serial + env)
+    torch.testing.assert_close(batch.terminated, ((serial + env) % 3 == 0).float())
+    assert set(zip(serial.tolist(), env.tolist(), strict=True)) == {(s, e) for s in range(3, 8) for e in range(3)}
+
+
+def test_imitation_loss_is_mse_or_a_correntropy_that_is_flat_far_from_the_prediction():
+    predicted, target = torch.zeros(2, 2), torch.tensor([[0.1, 0.0], [2.0, 0.0]])
+    assert imitation_loss(predicted, target).item() == pytest.approx((0.01 + 4.0) / 4)
+    # 2 sigma^2 mean(1 - exp(-|e|^2 / 2 sigma^2)), sigma 0.5: the near pair as its squared error, the far one flat
+    expected = 0.5 * ((1 - math.exp(-0.01 / 0.5)) + (1 - math.exp(-4.0 / 0.5))) / 2
+    assert imitation_loss(predicted, target, 0.5).item() == pytest.approx(expected)
+    farther = imitation_loss(predicted, torch.tensor([[0.1, 0.0], [4.0, 0.0]]), 0.5).item()
+    assert farther == pytest.approx(expected, abs=2e-4)
+    assert imitation_loss(torch.zeros(1, 2), torch.tensor([[0.03, -0.04]]), 0.5).item() == pytest.approx(
+        0.0025, rel=1e-2)
+
+
+def test_the_epoch_loss_is_the_mean_over_all_pairs():
+    """10 pairs in batches of 4 (the last one of 2): a learning rate of 0 keeps the actor, so each epoch's loss is
+    the loss of the whole set."""
+    rng = np.random.default_rng(0)
+    states, actions = rng.uniform(-1, 1, (10, 38)).astype(np.float32), rng.uniform(-1, 1, (10, 2)).astype(np.float32)
+    config = AgentConfig(algorithm="il", bc_epochs=2, bc_lr=0.0, bc_batch_size=4, hidden=(16,))
+    actor, losses = train_bc(states, actions, config, progress=False)
+    whole = imitation_loss(actor(torch.as_tensor(states)[:, None], torch.ones(10, 1, dtype=torch.bool)),
+                           torch.as_tensor(actions)).item()
+    assert losses == pytest.approx([whole, whole], rel=1e-5)
+
+
+def test_behaviour_cloning_of_windows_never_sees_the_padding():
+    rng = np.random.default_rng(0)
+    seq = rng.uniform(-1, 1, (64, 3, 38)).astype(np.float32)
+    valid = np.arange(3)[None, :] >= rng.integers(0, 3, 64)[:, None]
+    actions = rng.uniform(-1, 1, (64, 2)).astype(np.float32)
+    noisy = seq.copy()
+    noisy[~valid] = 50.0
+    network = NetworkConfig(hidden=(16,), lstm_hidden=8, history=3)
+    config = AgentConfig(algorithm="il-td3", bc_epochs=2, bc_batch_size=16)
+    clean, clean_losses = train_bc(seq, actions, config, network=network, valid=valid, progress=False)
+    padded, padded_losses = train_bc(noisy, actions, config, network=network, valid=valid, progress=False)
+    assert padded_losses == clean_losses
+    probe = torch.as_tensor(seq), torch.as_tensor(valid)
+    torch.testing.assert_close(padded(*probe), clean(*probe))
+
+
+class Countdown:
+    """Stand-in vector env, 2 envs: obs[:, 0] counts vector steps, obs[:, 1] is the step in the episode and obs[:, 2]
+    marks a terminal observation. Env 0 terminates after 3 steps, env 1 is truncated after 4; both autoreset."""
+
+    num_envs = 2
+
+    def reset(self, seed=None):
+        self.t, self.step_in = 0, np.zeros(2, np.int64)
+        return self.observe(), {}
+
+    def observe(self):
+        obs = np.zeros((2, 38), np.float32)
+        obs[:, 0], obs[:, 1] = self.t, self.step_in
+        return obs
+
+    def step(self, action):
+        self.t += 1
+        self.step_in += 1
+        terminated, truncated = np.array([self.step_in[0] == 3, False]), np.array([False, self.step_in[1] == 4])
+        done = terminated | truncated
+        final = self.observe()
+        final[:, 2] = 1.0
+        self.step_in[done] = 0
+        info = {"outcome": np.array(["goal", "timeout"]), "final_obs": final, "_final_obs": done}
+        return self.observe(), np.where(terminated, 1.0, 0.0), terminated, truncated, info
+
+
+class Expert:
+    """Stand-in teacher whose action is a function of the observation (``label``)."""
+
+    @staticmethod
+    def label(obs):
+        return np.stack([np.cos(obs[..., 0]), obs[..., 1] / 10], -1)
+
+    def reset(self, env):
+        pass
+
+    def act(self, obs, env):
+        return self.label(obs)
+
+
+def test_demonstrations_label_with_the_expert_and_end_each_episode_at_its_terminal_state():
+    """Driven by another policy (DAgger), the label is still the expert's action; an episode's last transition
+    keeps its terminal observation, and a truncation starts the next episode at step 0 like a termination."""
+    def driver(obs, new_episode):
+        return np.full((len(obs), 2), -0.5)
+
+    demos = collect_demonstrations(Expert(), Countdown(), 8, driver=driver, progress=False)
+    np.testing.assert_allclose(demos.action, Expert.label(demos.obs), rtol=1e-6)
+    np.testing.assert_array_equal(demos.executed, np.full((8, 2, 2), -0.5))
+    assert demos.episode_step[:, 0].tolist() == [0, 1, 2, 0, 1, 2, 0, 1]
+    assert demos.episode_step[:, 1].tolist() == [0, 1, 2, 3, 0, 1, 2, 3]
+    ends = demos.episode_step == [2, 3]  # env 0 terminates, env 1 is truncated
+    np.testing.assert_array_equal(demos.terminated, ends & [True, False])
+    np.testing.assert_array_equal(demos.next_obs[..., 2], ends)  # the terminal observation, not the next first one
+    np.testing.assert_array_equal(demos.next_obs[..., 1], demos.episode_step + 1)
+    assert demos.outcomes == ["goal", "timeout", "goal", "timeout"]
+
+
+@pytest.mark.parametrize(("algorithm", "twin", "window", "recurrent"), [
+    ("ddpg", False, 1, False), ("td3", True, 1, False), ("td3-lstm", True, 3, True), ("il-td3", True, 3, True),
+])
+def test_the_algorithm_switches_twin_critics_and_the_history_on(algorithm, twin, window, recurrent):
+    config = AgentConfig(algorithm=algorithm, **SMALL)
+    assert (config.twin, config.window, config.recurrent) == (twin, window, recurrent)
+    nets = network_configs(algorithm, history=3, lstm_hidden=8)
+    assert nets["actor"].recurrent == nets["critic"].recurrent == recurrent
+    assert nets["actor"].history == nets["critic"].history == window
+    assert ("il_actor" in nets) == (algorithm == "il-td3")
+
+
+def test_the_il_actor_reads_a_window_only_with_il_lstm():
+    assert not network_configs("il-td3")["il_actor"].recurrent and AgentConfig(algorithm="il", **SMALL).window == 1
+    assert network_configs("il-td3", history=3, il_lstm=True)["il_actor"].history == 3
+    assert AgentConfig(algorithm="il", il_lstm=True, **SMALL).window == 3
+    with pytest.raises(ValueError, match="il_lstm"):
+        AgentConfig(algorithm="td3-lstm", il_lstm=True)
+
+
+def test_defaults_are_the_papers_table_1_and_td3s_usual_values():
+    config = AgentConfig()
+    assert (config.gamma, config.lr, config.buffer_size, config.batch_size, config.exploration_noise,
+            config.tau) == (0.99, 5e-4, 50_000, 80, 0.2, 3e-3)
+    assert (config.policy_noise, config.noise_clip, config.policy_delay) == (0.2, 0.5, 2)
+
+
+def test_agent_config_round_trips_and_ignores_keys_it_does_not_know():
+    config = AgentConfig(algorithm="td3-lstm", hidden=(16, 8), tau=0.01)
+    assert AgentConfig.from_dict({**config.to_dict(), "retired_option": 1}) == config
+
+
+def test_a_mode_seeking_width_is_annealed_geometrically_from_one():
+    """With a learning rate of 0 each epoch's loss shows the width it used: 1, 0.5, 0.25 for a final 0.25."""
+    rng = np.random.default_rng(0)
+    states, actions = rng.uniform(-1, 1, (10, 38)).astype(np.float32), rng.uniform(-1, 1, (10, 2)).astype(np.float32)
+    config = AgentConfig(algorithm="il", bc_epochs=3, bc_lr=0.0, bc_mode_width=0.25, hidden=(16,))
+    actor, losses = train_bc(states, actions, config, progress=False)
+    predicted = actor(torch.as_tensor(states)[:, None], torch.ones(10, 1, dtype=torch.bool))
+    expected = [imitation_loss(predicted, torch.as_tensor(actions), width).item() for width in (1.0, 0.5, 0.25)]
+    assert losses == pytest.approx(expected, rel=1e-5)
+
+
+def test_the_replay_buffer_refuses_to_sample_empty_or_to_be_smaller_than_its_envs():
+    with pytest.raises(ValueError, match="empty"):
+        ReplayBuffer(2, 10, 38, 2, history=1).sample(4)
+    with pytest.raises(ValueError, match="capacity >= num_envs"):
+        ReplayBuffer(4, 3, 38, 2, history=1)
+    with pytest.raises(ValueError, match="history >= 1"):
+        ReplayBuffer(1, 10, 38, 2, history=0)
+
+
+def test_cloned_pairs_leave_out_exactly_the_steps_the_recovery_rule_drove():
+    demos = demonstrations()
+    demos.recovering = np.zeros((12, 2), bool)
+    demos.recovering[3:6, 0] = demos.recovering[7, 1] = True
+    seq, valid, labels = demos.cloned_pairs(3)
+    all_seq, all_valid = demos.windows(3)
+    keep = ~demos.recovering.reshape(-1)  # labels() order: step-major, then env
+    assert len(seq) == len(valid) == len(labels) == 20
+    np.testing.assert_array_equal(labels, demos.action[~demos.recovering])
+    np.testing.assert_array_equal(seq, all_seq[keep])
+    np.testing.assert_array_equal(valid, all_valid[keep])
+
+
+def test_target_smoothing_noise_has_the_policy_noise_std_within_the_clip():
+    torch.manual_seed(0)
+    agent = ActorCritic(AgentConfig(algorithm="td3", policy_noise=0.2, noise_clip=0.3, **SMALL))
+    agent.critic_targets = nn.ModuleList([Constant(0.0), Constant(0.0)])
+    agent.actor_target = Steady(0.0)
+    seq, valid = torch.zeros(4000, 1, 38), torch.ones(4000, 1, dtype=torch.bool)
+    agent.td_target(Batch(seq, valid, torch.zeros(4000, 2), torch.zeros(4000), seq, valid, torch.zeros(4000)))
+    noise = agent.critic_targets[0].seen[0]
+    assert noise.abs().max() == pytest.approx(0.3) and (noise.abs() == 0.3).float().mean() < 0.2
+    # a normal of std 0.2 clipped at 1.5 std has std 0.2 * 0.882
+    assert noise.std().item() == pytest.approx(0.2 * 0.882, abs=0.005) and abs(noise.mean().item()) < 0.01
+
+
+def test_dart_noise_perturbs_the_executed_action_and_never_the_label():
+    demos = collect_demonstrations(Expert(), Countdown(), 200, execute_noise=0.2, progress=False)
+    np.testing.assert_allclose(demos.action, Expert.label(demos.obs), rtol=1e-6)
+    error = (demos.executed - demos.action)[np.abs(demos.action) < 0.5]  # away from the clip at +-1
+    assert abs(error.std() - 0.2) < 0.02 and abs(error.mean()) < 0.02 and np.abs(demos.executed).max() <= 1
+
+
+def test_each_cloning_epoch_visits_every_pair_once_in_a_new_random_order(monkeypatch):
+    seen = []
+
+    def recording(predicted, target, mode_width=0.0):
+        seen.append(target[:, 0].clone())
+        return imitation_loss(predicted, target, mode_width)
+
+    monkeypatch.setattr("iltd3_nav.agents.bc.imitation_loss", recording)
+    labels = np.stack([np.arange(10) / 10, np.zeros(10)], 1).astype(np.float32)
+    states = np.random.default_rng(0).uniform(-1, 1, (10, 38)).astype(np.float32)
+    train_bc(states, labels, AgentConfig(algorithm="il", bc_epochs=2, bc_batch_size=4, hidden=(8,)), progress=False)
+    assert [len(batch) for batch in seen] == [4, 4, 2] * 2
+    first, second = torch.cat(seen[:3]), torch.cat(seen[3:])
+    in_order = torch.as_tensor(labels[:, 0])
+    assert torch.equal(first.sort().values, in_order) and torch.equal(second.sort().values, in_order)
+    assert not torch.equal(first, in_order) and not torch.equal(first, second)

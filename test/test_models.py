@@ -2,8 +2,9 @@
 
 import pytest
 import torch
+from torch import nn
 
-from iltd3_nav.models import Actor, Critic, HistoryEncoder, NetworkConfig
+from iltd3_nav.models import Actor, Critic, HistoryEncoder, NetworkConfig, mlp
 
 RECURRENT = NetworkConfig(hidden=(32, 32), lstm_hidden=16, history=5)
 FEED_FORWARD = NetworkConfig(hidden=(32, 32))
@@ -61,3 +62,32 @@ def test_fused_cells_compute_each_cell_side_by_side():
         eh, ec = cell(x, (h[:, part], c[:, part]))
         torch.testing.assert_close(fh[:, part], eh)
         torch.testing.assert_close(fc[:, part], ec)
+
+
+def test_history_encoder_is_an_lstm_from_a_zero_state_returning_its_last_hidden_state():
+    torch.manual_seed(4)
+    encoder = HistoryEncoder(38, 16)
+    lstm = nn.LSTM(38, 16, batch_first=True)
+    with torch.no_grad():
+        for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh"):
+            getattr(lstm, f"{name}_l0").copy_(getattr(encoder.cell, name))
+    seq = torch.randn(3, 5, 38)
+    _, (h, _) = lstm(seq)
+    torch.testing.assert_close(encoder(seq, torch.ones(3, 5, dtype=torch.bool)), h[0])
+
+
+def test_recurrent_heads_see_the_lstm_summary_then_the_newest_state():
+    torch.manual_seed(5)
+    actor, critic = Actor(RECURRENT), Critic(RECURRENT)
+    seq, action = torch.randn(4, 5, 38), torch.rand(4, 2) * 2 - 1
+    valid = torch.tensor([[True] * 5, [False, True, True, True, True], [False] * 4 + [True], [True] * 5])
+    torch.testing.assert_close(actor(seq, valid),
+                               torch.tanh(actor.head(torch.cat([actor.encoder(seq, valid), seq[:, -1]], -1))))
+    features = torch.cat([critic.encoder(seq, valid), seq[:, -1], action], -1)
+    torch.testing.assert_close(critic(seq, valid, action), critic.head(features).squeeze(-1))
+
+
+def test_mlp_puts_a_relu_between_layers_and_none_after_the_last():
+    net = mlp([5, 4, 3, 2])
+    assert [type(layer) for layer in net] == [nn.Linear, nn.ReLU, nn.Linear, nn.ReLU, nn.Linear]
+    assert [(layer.in_features, layer.out_features) for layer in net[::2]] == [(5, 4), (4, 3), (3, 2)]
