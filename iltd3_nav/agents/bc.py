@@ -157,8 +157,9 @@ def collect_demonstrations(controller, env, steps: int, *, driver: Driver | None
 
 def imitation_loss(predicted: torch.Tensor, target: torch.Tensor, mode_width: float = 0.0) -> torch.Tensor:
     """MSE (``mode_width`` 0), or the mode-seeking correntropy loss mean(1 - exp(-|e|^2 / 2 sigma^2)) scaled by
-    2 sigma^2, which is MSE for errors well inside sigma and flat beyond: labels far from the prediction (the other
-    side of a two-way choice) stop pulling it, so the minimiser is a mode of the teacher's actions, not their mean."""
+    2 sigma^2, which is the squared error (summed over the action's dimensions: twice ``mse_loss``, a constant
+    factor) for errors well inside sigma and flat beyond: labels far from the prediction (the other side of a
+    two-way choice) stop pulling it, so the minimiser is a mode of the teacher's actions, not their mean."""
     if mode_width <= 0:
         return functional.mse_loss(predicted, target)
     scale = 2.0 * mode_width**2
