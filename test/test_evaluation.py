@@ -216,3 +216,153 @@ def test_cli_proposal_drives_one_actor_of_an_il_td3_model(room_file, tmp_path, c
     # the names follow the exported order of an IL-TD3 model's proposers
     assert dict(zip(evaluation.PROPOSALS, export.PROPOSERS["il-td3"], strict=True)) == {"il": "il_actor",
                                                                                         "td3": "actor"}
+
+
+# ---------------------------------------------------------------- counts, times and rewards of mixed outcomes
+MIXED = {"name": "mixed", "bounds": [0, 0, 6, 6], "time_limit": 8.0,
+         "runs": [{"start": [1, 3, 0], "goal": [4, 3]},  # straight ahead: full ahead reaches it
+                  {"start": [1, 3, 3.14159], "goal": [5, 5]},  # the west wall 1 m ahead: a collision
+                  {"start": [0.5, 0.5, 0.785], "goal": [1, 5]}]}  # across the empty room: out of time first
+
+
+@pytest.fixture
+def full_ahead_baseline(monkeypatch):
+    monkeypatch.setitem(evaluation.BASELINES, "full-ahead", FullAhead)
+    return "full-ahead"
+
+
+def test_the_summary_counts_each_outcome_and_times_only_the_successful_runs():
+    result = evaluate(FullAhead(), world_from_dict(MIXED), episodes=3, beams=90)
+    reached, crashed, late = result.trajectories
+    assert [t.outcome for t in result.trajectories] == ["reached", "collision", "timeout"]
+    assert crashed.time_s < reached.time_s < late.time_s == pytest.approx(8.0)
+    assert len({t.reward for t in result.trajectories}) == 3
+    assert result.summary() == {"success_rate": pytest.approx(1 / 3), "avg_time_s": reached.time_s,
+                                "avg_reward": pytest.approx(np.mean([t.reward for t in result.trajectories])),
+                                "collisions": 1, "timeouts": 1, "episodes": 3}
+
+
+def test_cli_json_and_text_report_what_evaluate_measured(tmp_path, full_ahead_baseline, capsys):
+    path = tmp_path / "mixed.yaml"
+    path.write_text(yaml.safe_dump(MIXED))
+    expected = evaluate(FullAhead(), world_from_dict(MIXED), episodes=3, beams=90).summary()
+    argv = ["--baseline", full_ahead_baseline, "--world", str(path), "--episodes", "3", "--beams", "90"]
+    assert evaluation.main([*argv, "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data == expected and data["success_rate"] == pytest.approx(1 / 3)  # a fraction, not a percentage
+    assert evaluation.main([*argv, "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "success rate     33.3 %" in out and f"avg time (succ.) {expected['avg_time_s']:.1f} s" in out
+    assert f"avg reward       {expected['avg_reward']:.1f}" in out
+    assert "collisions       1 (1 with the static map, 0 with a moving disc, 0 of those while the robot stood)" in out
+    assert "timeouts         1" in out
+
+
+def test_cli_reports_a_standing_robot_rammed_by_a_disc_and_no_moving_removes_it(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(evaluation.BASELINES, "standstill", Standstill)
+    path = tmp_path / "crossed.yaml"
+    path.write_text(yaml.safe_dump(CROSSED))
+    argv = ["--baseline", "standstill", "--world", str(path), "--episodes", "1", "--beams", "90"]
+    assert evaluation.main([*argv, "--no-progress"]) == 0
+    assert "collisions       1 (0 with the static map, 1 with a moving disc, 1 of those while the robot stood)" \
+        in capsys.readouterr().out
+    assert evaluation.main([*argv, "--no-moving", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["collisions"] == 0 and data["timeouts"] == 1
+
+
+# ---------------------------------------------------------------- the simulator gets the conditions asked for
+WALKER = {**ROOM, "time_limit": 0.5, "moving": [{"radius": 0.25, "speed": 0.4, "area": [3.5, 3.5, 5.5, 5.5]}]}
+
+
+class FirstLook(Standstill):
+    """Stands, and keeps what the env showed at the start of each batch: raw scans and the discs."""
+
+    def __init__(self):
+        self.seen = []
+
+    def reset(self, env):
+        self.seen.append((np.stack([env.scan(i).copy() for i in range(env.num_envs)]),
+                          env.obstacle_positions.copy()))
+
+
+def first_look(world, beams, seed, run=0, **randomisation):
+    """The first scan and disc positions of a fixed run as the simulator gives them, driven by hand."""
+    from iltd3_nav.sim.env import Randomization, VecNavEnv
+
+    env = VecNavEnv(world, 1, beams, seed, randomization=Randomization(**randomisation), autoreset=False)
+    env.reset(options={"runs": [run]})
+    return env.scan(0).copy(), env.obstacle_positions[0].copy()
+
+
+def test_cli_lidar_conditions_and_seed_reach_the_simulator(tmp_path, monkeypatch, capsys):
+    recorder = FirstLook()
+    monkeypatch.setitem(evaluation.BASELINES, "recorder", lambda: recorder)
+    path = tmp_path / "walker.yaml"
+    path.write_text(yaml.safe_dump(WALKER))
+    assert evaluation.main(["--baseline", "recorder", "--world", str(path), "--episodes", "1", "--beams", "90",
+                            "--noise", "0.05", "--dropout", "0.3", "--dropout-value", "nan", "--seed", "3",
+                            "--json"]) == 0
+    (scans, discs), = recorder.seen
+    scan, expected_discs = first_look(world_from_dict(WALKER), 90, 3, noise_std=0.05, dropout=0.3,
+                                      dropout_values=("nan",))
+    assert scan.shape == (90,) and np.isnan(scan).any()
+    np.testing.assert_array_equal(scans[0], scan)
+    np.testing.assert_array_equal(discs[0], expected_discs)
+    other_seed, _ = first_look(world_from_dict(WALKER), 90, 4, noise_std=0.05, dropout=0.3, dropout_values=("nan",))
+    assert not np.array_equal(scan, other_seed, equal_nan=True), "the seed must matter for this check to mean much"
+
+
+def test_every_batch_draws_its_own_randomness_and_starts_the_runs_asked_for():
+    world = world_from_dict(WALKER)
+    recorder = FirstLook()
+    trajectories = evaluation.run_episodes(recorder, world, [1, 1], beams=90, seed=3, batch=1)
+    (_, first), (_, second) = recorder.seen
+    np.testing.assert_array_equal(first[0], first_look(world, 90, 3, run=1)[1])
+    assert not np.allclose(first, second), "a second batch of the same run must not repeat the first's random walk"
+    for t in trajectories:  # run 1, not the world's first run that a bare reset would start
+        np.testing.assert_allclose(t.poses[0], ROOM["runs"][1]["start"])
+        np.testing.assert_allclose(t.goal, ROOM["runs"][1]["goal"])
+
+
+# ---------------------------------------------------------------- which controller a name or flag gives
+def test_each_baseline_name_builds_the_controller_it_names():
+    controllers = {name: make_controller(name) for name in evaluation.BASELINES}
+    assert {name: c.name for name, c in controllers.items()} == {name: name for name in evaluation.BASELINES}
+    assert type(controllers["expert"]).__name__ == "ExpertController" and controllers["expert"].expert_kwargs == {}
+    assert not controllers["dwa"].foresight and controllers["dwa"].dwa_kwargs == {}
+    assert controllers["dwa-teacher"].foresight and controllers["dwa-teacher"].dwa_kwargs["recovery"] is True
+    assert controllers["teacher"].expert_kwargs.get("smooth") is False
+
+
+@pytest.mark.parametrize("safety", [False, True], ids=["alone", "behind the safety layer"])
+def test_proposal_executes_that_actor_of_an_il_td3_model(tmp_path, safety):
+    export = pytest.importorskip("iltd3_nav.export")
+    from iltd3_nav.runtime import NavigationPolicy
+
+    path = export.export_random_policy(tmp_path / "random.pt", seed=2)
+    obs = np.random.default_rng(0).uniform(-1, 1, (10, 38)).astype(np.float32)
+
+    def decisions(policy):
+        policy.reset()
+        return np.stack([policy.decide(o, 0.1 * t) for t, o in enumerate(obs)])
+
+    reference = [decisions(NavigationPolicy.load(path, proposal=i)) for i in range(2)]
+    assert not np.allclose(*reference), "the two actors must propose differently for this check to mean much"
+    for index, name in enumerate(evaluation.PROPOSALS):
+        controller = make_controller(model=path, safety=safety, proposal=name)
+        assert f"({name} proposal only)" in controller.name
+        np.testing.assert_array_equal(decisions(controller.policy), reference[index])
+
+
+def test_behind_the_safety_layer_the_goal_counts_where_the_world_says(tmp_path):
+    """The supervisor takes the world's goal tolerance, as the node takes its parameter: with a tighter one than
+    the navigator's default it must not stop the robot short of the goal."""
+    export = pytest.importorskip("iltd3_nav.export")
+    path = export.export_random_policy(tmp_path / "ahead.pt")
+    world = world_from_dict({"name": "lane", "bounds": [0, 0, 6, 6], "time_limit": 8.0, "goal_tolerance": 0.1,
+                             "runs": [{"start": [1, 3, 0], "goal": [3, 3]}]})
+    controller = make_controller(model=path, safety=True)
+    controller.policy._decision = FullAheadStep(controller.policy._decision)
+    (run,) = evaluation.run_episodes(controller, world, [0], beams=90)
+    assert run.outcome == "reached" and abs(run.poses[-1, 0] - 3.0) <= 0.1 + 0.05

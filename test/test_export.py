@@ -9,10 +9,15 @@ import numpy as np
 import pytest
 import torch
 
+from iltd3_nav import export
+from iltd3_nav.agents.checkpoint import save_checkpoint
 from iltd3_nav.agents.config import ALGORITHMS
 from iltd3_nav.export import FORMAT_VERSION, export_policy, export_random_policy, git_revision
 from iltd3_nav.models import Actor, Critic, NetworkConfig
+from iltd3_nav.perception import ObservationSpec
+from iltd3_nav.recovery import RecoveryConfig
 from iltd3_nav.runtime import NavigationPolicy
+from iltd3_nav.sim.robot import ActionLimits
 
 SMALL = NetworkConfig(hidden=(32, 32), lstm_hidden=16, history=3)
 SMALL_FF = NetworkConfig(hidden=(32, 32))
@@ -221,3 +226,131 @@ def test_export_never_replaces_a_file_without_force(tmp_path, capsys):
     assert existing.read_bytes() == b"keep me"
     assert export_main([str(source), "-o", str(existing), "--force"]) == 0
     assert NavigationPolicy.load(existing).metadata == NavigationPolicy.load(source).metadata
+
+
+# ---------------------------------------------------------------- exporting a training checkpoint
+CHECKPOINT_ENV = {"observation": ObservationSpec(max_range=4.0, goal_distance_scale=8.0).to_dict(),
+                  "action_limits": ActionLimits(v_min=-0.1, v_max=0.3, w_max=0.8).to_dict(),
+                  "control_period": 0.2, "train_worlds": ["train-4", "train-2"], "randomized": False, "recovery": None}
+"""Settings unlike the defaults, so an exporter that writes a default instead of the checkpoint's is found out."""
+QUIET_RULE = RecoveryConfig(stand_speed=0.0, stuck_time=30.0, recovery_time=0.7, side_range=2.0)
+"""A rule that never fires within a short test (nothing is slower than 0 m/s), so decisions stay the networks'."""
+
+
+def write_il_td3_checkpoint(path: Path, recovery: RecoveryConfig | None = None) -> dict:
+    """What `iltd3 train --algo il-td3` saves, at toy sizes: the online networks (each of its own random weights)
+    under ``networks``, the target actor only inside ``trainer``. Returns the networks by name."""
+    torch.manual_seed(5)
+    nets = {"il_actor": Actor(SMALL_FF), "actor": Actor(SMALL), "critic1": Critic(SMALL), "critic2": Critic(SMALL),
+            "actor_target": Actor(SMALL)}
+    configs = {"il_actor": SMALL_FF, "actor": SMALL, "critic1": SMALL, "critic2": SMALL}
+    save_checkpoint(path, {
+        "algorithm": "il-td3", "agent_config": {"bc_mode_width": 0.5}, "run": {"episodes": 7, "teacher": "dwa"},
+        "networks": {name: {"config": configs[name].to_dict(), "state_dict": nets[name].state_dict()}
+                     for name in configs},
+        "env": {**CHECKPOINT_ENV, "recovery": None if recovery is None else recovery.to_dict()},
+        "progress": {"episodes": 7, "env_steps": 700}, "seed": 11,
+        "trainer": {"learner": {"actor": nets["actor"].state_dict(),
+                                "actor_target": nets["actor_target"].state_dict()}},
+    })
+    return nets
+
+
+def reference_q(actors: list[Actor], critic: Critic, observations: np.ndarray, history: int) -> np.ndarray:
+    """The critic's score of each actor's proposal at each step, over training's windows (``reference_decisions``)."""
+    obs = torch.as_tensor(observations, dtype=torch.float32)
+    scores = []
+    with torch.no_grad():
+        for t in range(len(obs)):
+            first = t - history + 1
+            seq = obs[torch.arange(first, t + 1).clamp(min=0)].unsqueeze(0).expand(len(actors), -1, -1)
+            valid = (torch.arange(first, t + 1) >= 0).unsqueeze(0).expand(len(actors), -1)
+            proposals = torch.cat([actor(seq[:1], valid[:1]) for actor in actors])
+            scores.append(critic(seq, valid, proposals).reshape(-1))
+    return torch.stack(scores).numpy()
+
+
+@pytest.mark.parametrize("recovery", [None, QUIET_RULE], ids=["no rule", "with its rule"])
+def test_export_of_a_checkpoint_carries_its_settings_and_training_record(tmp_path, monkeypatch, capsys, recovery):
+    monkeypatch.setattr(export, "git_revision", lambda: "0123abc-dirty")
+    ckpt = tmp_path / "run" / "checkpoint.pt"
+    write_il_td3_checkpoint(ckpt, recovery)
+    assert export.main([str(ckpt.parent), "-o", str(tmp_path / "m.pt")]) == 0, capsys.readouterr().err
+    policy = NavigationPolicy.load(tmp_path / "m.pt")
+    meta = policy.metadata
+    assert meta["algorithm"] == "il-td3" and meta["history"] == SMALL.history
+    assert meta["proposers"] == ["il_actor", "actor"] and meta["selection"] == "highest Q1"
+    assert meta["proposer_networks"] == [SMALL_FF.to_dict(), SMALL.to_dict()]
+    assert meta["observation"] == CHECKPOINT_ENV["observation"]
+    assert meta["action_limits"] == CHECKPOINT_ENV["action_limits"] and policy.limits == ActionLimits(-0.1, 0.3, 0.8)
+    assert meta["control_period"] == 0.2 and meta["train_worlds"] == ["train-4", "train-2"]
+    assert meta["git_revision"] == "0123abc-dirty"
+    assert meta["training"] == {"episodes": 7, "env_steps": 700} and meta["seed"] == 11
+    assert meta["run_config"] == {"episodes": 7, "teacher": "dwa"} and meta["agent_config"] == {"bc_mode_width": 0.5}
+    if recovery is None:
+        assert meta["format_version"] == 2 and meta["recovery"] is None and policy.recovery is None
+    else:  # a format-2 runtime would drop the rule silently: the file says it needs format 3
+        assert meta["format_version"] == FORMAT_VERSION == 3 and meta["recovery"] == recovery.to_dict()
+        assert policy.recovery is not None
+
+
+def test_export_of_a_checkpoint_decides_with_its_online_actors_in_order_and_critic_one(tmp_path):
+    """IL first, TD3-LSTM second (the order ``last_q`` and ``--proposal`` name), the online actor rather than its
+    target, and the critic Q1 rather than Q2."""
+    nets = write_il_td3_checkpoint(tmp_path / "checkpoint.pt")
+    assert export.main([str(tmp_path / "checkpoint.pt"), "-o", str(tmp_path / "m.pt")]) == 0
+    policy = NavigationPolicy.load(tmp_path / "m.pt")
+    obs, history = observations(30, seed=2), SMALL.history
+    actors = [nets["il_actor"], nets["actor"]]
+    decided, q = [], []
+    for t, o in enumerate(obs):
+        decided.append(policy.decide(o, 0.2 * t))  # its control period: one step per call
+        q.append(policy.last_q)
+    np.testing.assert_allclose(np.stack(q), reference_q(actors, nets["critic1"], obs, history), atol=1e-5)
+    np.testing.assert_allclose(np.stack(decided), reference_decisions(actors, nets["critic1"], obs, history),
+                               atol=1e-6)
+    # the checkpoint's networks differ enough that each of these checks means something
+    assert not np.allclose(reference_q(actors, nets["critic2"], obs, history), np.stack(q), atol=1e-3)
+    assert not np.allclose(reference_decisions([nets["il_actor"], nets["actor_target"]], nets["critic1"], obs,
+                                               history), np.stack(decided), atol=1e-3)
+
+
+def test_export_says_in_one_line_what_a_checkpoint_lacks(tmp_path, capsys):
+    ckpt = tmp_path / "checkpoint.pt"
+    write_il_td3_checkpoint(ckpt)
+    data = torch.load(ckpt, weights_only=False)
+    del data["networks"]["critic1"]
+    torch.save(data, ckpt)
+    assert export.main([str(ckpt), "-o", str(tmp_path / "m.pt")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("iltd3 export: ") and "critic1" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "m.pt").exists()
+
+
+def test_export_policy_records_the_settings_it_is_given(tmp_path, monkeypatch):
+    monkeypatch.setattr(export, "git_revision", lambda: "feedbeef")
+    actors, critic = il_td3_networks()
+    spec, limits = ObservationSpec(max_range=3.0), ActionLimits(v_max=0.25, w_max=0.6)
+    meta = NavigationPolicy.load(export_policy(
+        tmp_path / "p.pt", algorithm="il-td3", actors=actors, critic=critic, network=SMALL, observation=spec,
+        action_limits=limits, control_period=0.05, train_worlds=["train-3"], recovery=QUIET_RULE,
+        extra={"note": "x"})).metadata
+    assert meta["observation"] == spec.to_dict() and meta["action_limits"] == limits.to_dict()
+    assert meta["control_period"] == 0.05 and meta["train_worlds"] == ["train-3"] and meta["history"] == 3
+    assert meta["recovery"] == QUIET_RULE.to_dict() and meta["format_version"] == FORMAT_VERSION
+    assert meta["git_revision"] == "feedbeef" and meta["note"] == "x"
+
+
+@pytest.mark.parametrize("problem", ["history", "inputs", "algorithm"])
+def test_export_refuses_networks_that_do_not_fit_together(tmp_path, problem):
+    actors, critic = il_td3_networks()
+    kwargs = {"algorithm": "il-td3", "actors": actors, "critic": critic, "network": SMALL}
+    if problem == "history":  # a TD3-LSTM actor trained on 3 states, a policy told to keep 5
+        kwargs["network"], message = NetworkConfig(hidden=(32, 32), lstm_hidden=16, history=5), "histories"
+    elif problem == "inputs":
+        kwargs["observation"], message = ObservationSpec(sectors=24), "networks take 38 inputs"
+    else:
+        kwargs["algorithm"], message = "sac", "sac"
+    with pytest.raises(ValueError, match=message):
+        export_policy(tmp_path / "p.pt", **kwargs)
+    assert not (tmp_path / "p.pt").exists()
