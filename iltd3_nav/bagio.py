@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import yaml
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile
+from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, get_chunk_data_stream
@@ -459,7 +459,10 @@ def read_mcap(path: str | os.PathLike) -> McapContents:
                 else:
                     contents.add(record)
         except Exception as err:  # any decoding failure of damaged bytes (mcap, zstd, struct) is damage
-            contents.truncated = isinstance(err, EndOfFile)
+            # Cut short (a killed writer, a full disk) wherever the cut falls: mid-record the reader runs out of
+            # bytes (EndOfFile, or a partial field that fails to unpack at the file's end), or the record's
+            # length is more than the whole file (``record_size_limit``); damaged bytes fail before the end.
+            contents.truncated = isinstance(err, (EndOfFile, RecordLengthLimitExceeded)) or stream.tell() >= size
             detail = "the file ends early (no footer: a killed writer?)" if contents.truncated \
                 else str(err) or type(err).__name__
             contents.problem = f"damaged after {len(contents.messages)} readable messages: {detail}"

@@ -245,3 +245,189 @@ def test_failed_writer_refuses_further_writes(tmp_path: Path) -> None:
         writer.write(topic, 2, string_cdr("refused"))
     writer.close()
     assert [m.data for m in read_mcap(tmp_path / "bag" / "bag_0.mcap").messages] == [string_cdr("kept")]
+
+
+# -- mutation audit: behaviour the tests above did not pin ------------------------------------------------------
+
+
+def bag_info(bag: Path) -> dict:
+    return yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+
+
+def test_qos_durations_are_seconds_and_nanoseconds() -> None:
+    profile = qos_profile(deadline_ns=1_500_000_001)
+    assert profile["deadline"] == {"sec": 1, "nsec": 500_000_001}
+    assert profile["lifespan"] == {"sec": 9223372036, "nsec": 854775807}  # rmw's infinite, as rosbag2 writes it
+
+
+def test_split_metadata_gives_each_files_count_start_and_duration(tmp_path: Path) -> None:
+    """200 messages from 1 s at 100 Hz split every 0.5 s: four files of exactly 50, each 0.49 s long; the message
+    at 1.5 s (0.5 s after its file's first) opens the next file."""
+    write_strings(tmp_path / "bag", 200, max_bag_duration=0.5)
+    info = bag_info(tmp_path / "bag")
+    assert info["starting_time"] == {"nanoseconds_since_epoch": 1_000_000_000}
+    assert info["duration"] == {"nanoseconds": 1_990_000_000} and info["message_count"] == 200
+    assert info["relative_file_paths"] == [f"bag_{k}.mcap" for k in range(4)]
+    assert info["files"] == [{"path": f"bag_{k}.mcap",
+                              "starting_time": {"nanoseconds_since_epoch": 1_000_000_000 + k * 500_000_000},
+                              "duration": {"nanoseconds": 490_000_000}, "message_count": 50} for k in range(4)]
+
+
+def test_metadata_times_span_messages_written_out_of_time_order(tmp_path: Path) -> None:
+    """Starting time is the earliest message, duration up to the latest, in one file and across splits; a split
+    by size puts at least one message in each file (no empty file when the header alone exceeds the size)."""
+    with BagWriter(tmp_path / "one") as writer:
+        topic = writer.add_topic(TopicInfo("/chat", "std_msgs/msg/String"))
+        for t in (2, 1, 3, 1.5):
+            writer.write(topic, int(t * 1e9), string_cdr("x"))
+    info = bag_info(tmp_path / "one")
+    assert info["starting_time"]["nanoseconds_since_epoch"] == 1_000_000_000
+    assert info["duration"]["nanoseconds"] == 2_000_000_000
+    assert info["files"][0]["starting_time"]["nanoseconds_since_epoch"] == 1_000_000_000
+    with BagWriter(tmp_path / "split", max_bag_size=1) as writer:
+        topic = writer.add_topic(TopicInfo("/chat", "std_msgs/msg/String"))
+        for t in (3, 1, 2):
+            writer.write(topic, t * 1_000_000_000, string_cdr(str(t)))
+    info = bag_info(tmp_path / "split")
+    assert [f["message_count"] for f in info["files"]] == [1, 1, 1]
+    assert info["starting_time"]["nanoseconds_since_epoch"] == 1_000_000_000
+    assert info["duration"]["nanoseconds"] == 2_000_000_000
+    assert [len(read_mcap(tmp_path / "split" / f["path"]).messages) for f in info["files"]] == [1, 1, 1]
+
+
+def test_messages_carry_publish_time_and_a_sequence_per_topic(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "bag") as writer:
+        a = writer.add_topic(TopicInfo("/a", "std_msgs/msg/String"))
+        b = writer.add_topic(TopicInfo("/b", "std_msgs/msg/String"))
+        for k, topic in enumerate((a, b, a, a, b)):
+            writer.write(topic, 1_000 + k, string_cdr(str(k)))
+    with (tmp_path / "bag" / "bag_0.mcap").open("rb") as stream:
+        got = [(channel.topic, message.sequence, message.log_time, message.publish_time)
+               for _, channel, message in make_reader(stream).iter_messages(log_time_order=False)]
+    assert got == [("/a", 0, 1000, 1000), ("/b", 0, 1001, 1001), ("/a", 1, 1002, 1002), ("/a", 2, 1003, 1003),
+                   ("/b", 1, 1004, 1004)]
+
+
+def test_metadata_is_written_when_a_file_opens_and_after_a_failed_write(tmp_path: Path) -> None:
+    """A recording killed before close still has a metadata.yaml naming its file; after a write error, close()
+    rewrites it with the counts so far."""
+    writer = BagWriter(tmp_path / "bag", flush_period=0.0)
+    info = bag_info(tmp_path / "bag")
+    assert info["relative_file_paths"] == ["bag_0.mcap"] and info["message_count"] == 0
+    topic = writer.add_topic(TopicInfo("/chat", "std_msgs/msg/String"))
+    writer.write(topic, 0, string_cdr("kept"))
+    os.close(writer._stream.fileno())
+    with pytest.raises(BagError, match="recording stopped"):
+        writer.write(topic, 1, string_cdr("fails"))
+    writer.close()
+    assert bag_info(tmp_path / "bag")["message_count"] >= 1
+
+
+def test_unreadable_files_say_why(tmp_path: Path) -> None:
+    magic = b"\x89MCAP0\r\n"
+    cases = {"empty": (b"", "empty"), "magic": (magic, "no MCAP header"),
+             "footer_first": (magic + b"\x02" + bytes(28) + magic, "no MCAP header"),
+             "text": (b"hello, this is not a bag at all", "not MCAP")}
+    for name, (content, why) in cases.items():
+        (tmp_path / f"{name}.mcap").write_bytes(content)
+        with pytest.raises(BagError, match=rf"{name}\.mcap is not a readable MCAP file \({why}\)"):
+            read_mcap(tmp_path / f"{name}.mcap")
+    with pytest.raises(BagError, match=r"cannot open .*missing\.mcap"):
+        read_mcap(tmp_path / "missing.mcap")
+
+
+def test_damaged_bytes_are_not_taken_for_a_file_cut_short(tmp_path: Path) -> None:
+    write_strings(tmp_path / "bag", 20, compression="none")
+    whole = (tmp_path / "bag" / "bag_0.mcap").read_bytes()
+    damaged = bytearray(whole)
+    damaged[whole.index(b"message 7")] ^= 0x01  # one flipped bit inside the chunk: its CRC fails
+    (tmp_path / "damaged.mcap").write_bytes(bytes(damaged))
+    contents = read_mcap(tmp_path / "damaged.mcap")
+    assert "crc" in contents.problem.lower() and not contents.truncated
+    (tmp_path / "cut.mcap").write_bytes(whole[:whole.rindex(b"\x89MCAP0\r\n")])  # no end magic
+    assert read_mcap(tmp_path / "cut.mcap").truncated
+
+
+def test_a_record_running_past_the_end_of_its_chunk_is_damage(tmp_path: Path) -> None:
+    """A chunk whose last message record claims more bytes than the chunk holds (CRC recomputed, so only the
+    lengths tell): reading stops there instead of returning a message cut to the chunk's end."""
+    import struct
+    import zlib
+
+    write_strings(tmp_path / "bag", 5, compression="none")
+    data = bytearray((tmp_path / "bag" / "bag_0.mcap").read_bytes())
+    position = 8
+    while data[position] != 0x06:  # the first chunk
+        position += 9 + struct.unpack_from("<Q", data, position + 1)[0]
+    body = position + 9
+    compression_length = struct.unpack_from("<I", data, body + 28)[0]
+    records_length_at = body + 32 + compression_length
+    records_start = records_length_at + 8
+    records_end = records_start + struct.unpack_from("<Q", data, records_length_at)[0]
+    record, last = records_start, None
+    while record < records_end:
+        last = record
+        record += 9 + struct.unpack_from("<Q", data, record + 1)[0]
+    assert data[last] == 0x05  # a message record
+    struct.pack_into("<Q", data, last + 1, struct.unpack_from("<Q", data, last + 1)[0] + 100)
+    struct.pack_into("<I", data, body + 24, zlib.crc32(bytes(data[records_start:records_end])))
+    (tmp_path / "long.mcap").write_bytes(bytes(data))
+    contents = read_mcap(tmp_path / "long.mcap")
+    assert "runs past the end of its chunk" in contents.problem
+    assert [m.data for m in contents.messages] == [string_cdr(f"message {i}") for i in range(4)]
+
+
+def test_a_given_schema_type_hash_and_no_qos_are_recorded_as_given(tmp_path: Path) -> None:
+    """The recorder passes each publisher's definition and hash (TopicInfo.schema, type_hash): they win over the
+    generated ones; a topic without offered QoS gets an empty profile list in its channel."""
+    given_hash = "RIHS01_" + "ab" * 32
+    with BagWriter(tmp_path / "bag") as writer:
+        writer.add_topic(TopicInfo("/given", "std_msgs/msg/String", schema="string data # as published\n",
+                                   type_hash=given_hash))
+        writer.add_topic(TopicInfo("/generated", "std_msgs/msg/String"))
+    contents = read_mcap(tmp_path / "bag" / "bag_0.mcap")
+    channels = {c.topic: c for c in contents.channels.values()}
+    assert contents.schemas[channels["/given"].schema_id].data == b"string data # as published\n"
+    assert contents.schemas[channels["/generated"].schema_id].data == b"string data\n"
+    assert channels["/given"].metadata == {"offered_qos_profiles": "", "topic_type_hash": given_hash}
+    assert channels["/generated"].metadata["topic_type_hash"] == STORE.hash_rihs01("std_msgs/msg/String")
+    hashes = {t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
+              for t in bag_info(tmp_path / "bag")["topics_with_message_count"]}
+    assert hashes == {"/given": given_hash, "/generated": STORE.hash_rihs01("std_msgs/msg/String")}
+
+
+def test_close_is_idempotent_and_a_closed_writer_says_so(tmp_path: Path) -> None:
+    writer = BagWriter(tmp_path / "bag")
+    topic = writer.add_topic(TopicInfo("/chat", "std_msgs/msg/String"))
+    writer.write(topic, 0, string_cdr("x"))
+    writer.close()
+    writer.close()
+    with pytest.raises(BagError, match=r"is not recording \(closed\)"):
+        writer.write(topic, 1, string_cdr("late"))
+    assert bag_info(tmp_path / "bag")["message_count"] == 1
+
+
+def test_a_custom_message_with_a_sequence_of_custom_messages_gets_their_definitions(tmp_path: Path) -> None:
+    install_messages(tmp_path, {"my_robot_msgs/msg/Readings": "my_units_msgs/Level[] levels\n",
+                                "my_units_msgs/msg/Level": CUSTOM["my_units_msgs/msg/Level"]})
+    text, type_hash = message_definition("my_robot_msgs/msg/Readings", [str(tmp_path)])
+    assert "MSG: my_units_msgs/Level" in text and type_hash.startswith("RIHS01_")
+
+
+def test_fixture_messages_have_the_geometry_and_motion_asked_for() -> None:
+    from iltd3_nav.bagio import make_odom, make_scan
+
+    _, scan = make_scan(0, [1.0, 2.0, 3.0], -1.0, 0.5)
+    assert (scan.angle_min, scan.angle_max, scan.angle_increment) == (-1.0, 0.0, 0.5)
+    _, odom = make_odom(0, 1.0, 2.0, 0.5, v=0.3, w=-0.2)
+    assert (odom.twist.twist.linear.x, odom.twist.twist.angular.z) == (0.3, -0.2)
+
+
+def test_a_file_cut_inside_a_record_counts_as_cut_short(tmp_path: Path) -> None:
+    """A writer killed (or out of disk) mid-write leaves a partial record at the end, wherever the cut falls."""
+    write_strings(tmp_path / "bag", 100, compression="none")
+    whole = (tmp_path / "bag" / "bag_0.mcap").read_bytes()
+    for cut in (100, len(whole) // 2, len(whole) - 1):
+        (tmp_path / "cut.mcap").write_bytes(whole[:cut])
+        contents = read_mcap(tmp_path / "cut.mcap")
+        assert contents.truncated and "ends early" in contents.problem, (cut, contents.problem)

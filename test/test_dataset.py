@@ -9,7 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from iltd3_nav.bagio import BagWriter, make_goal, make_odom, make_scan, make_string, make_twist, write_bag
+from iltd3_nav.bagio import (
+    BagWriter,
+    make_goal,
+    make_odom,
+    make_scan,
+    make_string,
+    make_twist,
+    ros_types,
+    write_bag,
+)
 from iltd3_nav.dataset import DatasetError, ExtractOptions, extract, extract_bag, load_dataset, main
 from iltd3_nav.perception import ObservationSpec, abstract_scan
 from iltd3_nav.sim.robot import ActionLimits
@@ -26,10 +35,13 @@ def drive(t: float) -> tuple[float, float, float]:
 
 def hand_made_bag(path: Path, *, goal=None, marks=(), commands=((0.0, 0.2, 0.0), (1.0, 0.4, 0.5)),
                   still=None, seconds=4.0, extra=(), stamp_offset=0.0, gap=None, odom_gap=None,
-                  yaw_offset=0.0) -> Path:
+                  yaw_offset=0.0, scan_range=lambda t: 2.0, stamped_commands=False, reverse=False,
+                  writer=write_bag, **writer_options) -> Path:
     """Odometry at 10 Hz on the grid, scans at 10 Hz half-way between, known commands; stamps are the
     log times plus ``stamp_offset`` s (a sender clock that is off); nothing recorded in ``gap`` (start, stop) s,
-    no odometry in ``odom_gap`` (start, stop) s."""
+    no odometry in ``odom_gap`` (start, stop) s. Every scan reads ``scan_range(t)`` m; commands are TwistStamped
+    (stamped like the rest) with ``stamped_commands``; ``reverse`` writes the file in reverse time order; ``writer``
+    (``write_bag``'s signature) writes the bag with ``writer_options``."""
     off = int(stamp_offset * S)
     messages = []
     for k in range(int(seconds * 10) + 1):
@@ -40,8 +52,13 @@ def hand_made_bag(path: Path, *, goal=None, marks=(), commands=((0.0, 0.2, 0.0),
         messages.append(("/odom", "nav_msgs/msg/Odometry", int(t * S), odom))
         ts = t + 0.05
         messages.append(("/scan", "sensor_msgs/msg/LaserScan", int(ts * S),
-                         make_scan(int(ts * S) + off, np.full(BEAMS, 2.0), -math.pi, INCREMENT)[1]))
-    messages += [("/cmd_vel", "geometry_msgs/msg/Twist", int(t * S), make_twist(v, w)[1]) for t, v, w in commands]
+                         make_scan(int(ts * S) + off, np.full(BEAMS, scan_range(ts)), -math.pi, INCREMENT)[1]))
+    if stamped_commands:
+        messages += [("/cmd_vel", "geometry_msgs/msg/TwistStamped", int(t * S), twist_stamped(int(t * S) + off, v, w))
+                     for t, v, w in commands]
+    else:
+        messages += [("/cmd_vel", "geometry_msgs/msg/Twist", int(t * S), make_twist(v, w)[1])
+                     for t, v, w in commands]
     if goal is not None:
         messages.append(("/goal_pose", "geometry_msgs/msg/PoseStamped", 1, make_goal(1, *goal)[1]))
     messages += [("/episode", "std_msgs/msg/String", int(t * S), make_string(text)[1]) for t, text in marks]
@@ -50,8 +67,15 @@ def hand_made_bag(path: Path, *, goal=None, marks=(), commands=((0.0, 0.2, 0.0),
         messages = [m for m in messages if not gap[0] * S <= m[2] < gap[1] * S]
     if odom_gap is not None:
         messages = [m for m in messages if not (m[0] == "/odom" and odom_gap[0] * S <= m[2] < odom_gap[1] * S)]
-    messages.sort(key=lambda m: m[2])
-    return write_bag(path, messages)
+    messages.sort(key=lambda m: m[2], reverse=reverse)
+    return writer(path, messages, **writer_options)
+
+
+def twist_stamped(t_ns: int, v: float, w: float):
+    types = ros_types()
+    stamp = types["builtin_interfaces/msg/Time"](sec=t_ns // S, nanosec=t_ns % S)
+    header = types["std_msgs/msg/Header"](stamp=stamp, frame_id="base_link")
+    return types["geometry_msgs/msg/TwistStamped"](header=header, twist=make_twist(v, w)[1])
 
 
 def test_alignment_interpolates_odometry_and_takes_the_command_in_effect(tmp_path: Path) -> None:
@@ -115,6 +139,7 @@ def test_odometry_yaw_is_interpolated_across_pi(tmp_path: Path) -> None:
     data, _ = extract_bag(bag)
     expected = (0.1 * data.times + math.pi - 0.1 + math.pi) % (2 * math.pi) - math.pi
     np.testing.assert_allclose(np.cos(data.poses[:, 2] - expected), 1.0, atol=1e-9)
+    assert np.all(np.abs(data.poses[:, 2]) <= math.pi), "poses keep odometry's wrapped yaw, not the unwrapped one"
 
 
 def test_a_lidar_ahead_of_the_base_centre_is_abstracted_as_the_navigator_does(tmp_path: Path) -> None:
@@ -449,3 +474,341 @@ def test_lidar_flags_also_take_the_navigators_parameter_names():
                                        "no_return", "--above-max-range-means", "invalid"])
     assert vars(ours) == vars(navigators)
     assert (ours.yaw_offset, ours.zero_means, ours.above_max_means) == (3.14, "no_return", "invalid")
+
+
+# -- mutation audit: behaviour the tests above did not pin ------------------------------------------------------
+
+
+def test_stamps_within_the_first_second_are_stamps_and_a_zero_stamp_is_none(tmp_path: Path) -> None:
+    """Sim time starts at 0: a stamp of 0 s + some ns is a real stamp; only an all-zero one means "unstamped"."""
+    from iltd3_nav.dataset import Report, read_bag
+
+    unstamped = [("/scan", "sensor_msgs/msg/LaserScan", 2 * S + 1,
+                  make_scan(0, np.full(BEAMS, 2.0), -math.pi, INCREMENT)[1])]
+    bag = hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), stamp_offset=0.02, extra=unstamped)
+    streams = read_bag(bag, ExtractOptions(), Report())
+    np.testing.assert_allclose(streams.scans[0], (0.05, 0.07))
+    np.testing.assert_allclose(streams.odom[0][:2], (0.0, 0.02))
+    assert sum(math.isnan(stamp) for _, stamp in streams.scans) == 1
+
+
+def write_bag_big_endian(path: Path, messages) -> Path:
+    """``write_bag`` with big-endian CDR (encapsulation CDR_BE), which a ROS 2 publisher may send."""
+    from iltd3_nav.bagio import TopicInfo, jazzy_store
+
+    store = jazzy_store()
+    with BagWriter(path) as writer:
+        ids: dict[str, int] = {}
+        for topic, type_name, log_time, message in messages:
+            if topic not in ids:
+                ids[topic] = writer.add_topic(TopicInfo(topic, type_name))
+            writer.write(ids[topic], log_time, store.serialize_cdr(message, type_name, little_endian=False))
+    return path
+
+
+def test_big_endian_cdr_reads_like_little_endian(tmp_path: Path) -> None:
+    """The in-place reader handles little-endian CDR only; big-endian messages go through rosbags, same values."""
+    little, _ = extract_bag(hand_made_bag(tmp_path / "le", goal=(5.0, 0.0), scan_range=lambda t: 1.0 + t / 4))
+    big, report = extract_bag(hand_made_bag(tmp_path / "be", goal=(5.0, 0.0), scan_range=lambda t: 1.0 + t / 4,
+                                            writer=write_bag_big_endian))
+    assert report.warnings == [] and len(big) == 40
+    for name in ("obs", "times", "poses", "commands", "episode_ids"):
+        np.testing.assert_array_equal(getattr(big, name), getattr(little, name), err_msg=name)
+
+
+def test_twist_stamped_commands_label_scans_like_twists(tmp_path: Path) -> None:
+    """/cmd_vel as TwistStamped (Jazzy's teleop_twist_keyboard with stamped:=true): the header is skipped, not
+    read as the velocities."""
+    plain, _ = extract_bag(hand_made_bag(tmp_path / "twist", goal=(5.0, 0.0)))
+    stamped, report = extract_bag(hand_made_bag(tmp_path / "stamped", goal=(5.0, 0.0), stamped_commands=True))
+    assert report.warnings == [] and len(stamped) == 40
+    np.testing.assert_array_equal(stamped.commands, plain.commands)
+    np.testing.assert_array_equal(stamped.actions, plain.actions)
+
+
+def test_split_files_are_read_in_numeric_order_so_the_last_split_is_the_last_file(tmp_path: Path) -> None:
+    """bag_13.mcap comes after bag_9.mcap: a recording stopped right after its 14th split (the file empty or with
+    its header only) keeps the files before it; a file sorted by name would be taken for a damaged middle one."""
+    bag = hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), max_bag_duration=0.3)
+    files = sorted(bag.glob("*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    assert len(files) == 14 and files[-1].name == "bag_13.mcap"
+    whole, _ = extract_bag(bag)
+    assert len(whole) == 40
+    with BagWriter(tmp_path / "other") as writer:
+        header_only = writer.files[0].read_bytes()
+    files[-1].write_bytes(b"")
+    data, report = extract_bag(bag)
+    assert any("bag_13.mcap: empty split file" in w for w in report.warnings)
+    assert 0 < len(data) < 40 and data.times[-1] < whole.times[-1]
+    files[-1].write_bytes(header_only)
+    data, report = extract_bag(bag)
+    assert any("bag_13.mcap: no messages, the file ends early" in w for w in report.warnings) and 0 < len(data) < 40
+
+
+def test_a_damaged_last_split_without_messages_is_an_error_not_skipped(tmp_path: Path) -> None:
+    """Only a last split cut short (a killed recorder) is skipped; one with damaged bytes means lost data."""
+    bag = hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0))
+    first = (bag / "bag_0.mcap").read_bytes()
+    with BagWriter(tmp_path / "other") as writer:
+        header = len(writer.files[0].read_bytes())
+    damaged = bytearray(first)
+    damaged[header + 120] ^= 0xFF  # inside the first chunk's compressed records
+    (bag / "bag_1.mcap").write_bytes(bytes(damaged))
+    with pytest.raises(DatasetError, match=r"bag_1\.mcap is damaged and has no readable messages"):
+        extract_bag(bag)
+
+
+def test_channels_not_in_cdr_are_not_decoded_as_cdr(tmp_path: Path) -> None:
+    """A /scan channel in another encoding (a JSON bridge's) is not the LaserScan stream: not "undecodable"."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "json.mcap"
+    with path.open("wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="", library="test")
+        schema = writer.register_schema("sensor_msgs/msg/LaserScan", "jsonschema", b"{}")
+        channel = writer.register_channel("/scan", "json", schema)
+        for k in range(5):
+            writer.add_message(channel, log_time=k * S, publish_time=k * S, data=b'{"ranges": [1.0, 2.0, 3.0]}')
+        writer.finish()
+    data, report = extract_bag(path)
+    assert len(data) == 0 and report.scans == 0
+    assert not any("undecodable" in w for w in report.warnings), report.warnings
+
+
+def test_a_sender_clock_far_behind_also_falls_back_to_receive_times(tmp_path: Path) -> None:
+    """The clock check compares |stamp - receive time|: a robot clock 100 s behind is as unusable as one ahead,
+    and the fallback is said once, not once per stream."""
+    data, report = extract_bag(hand_made_bag(tmp_path / "behind", goal=(5.0, 0.0), stamp_offset=-100.0))
+    assert next(iter(report.clock.values())) == "receive times"
+    assert sum("different clocks" in w for w in report.warnings) == 1
+    assert len(data) == 40 and data.times[0] == pytest.approx(0.05)
+
+
+def test_episode_marks_move_onto_the_stamp_clock_with_the_other_unstamped_topics(tmp_path: Path) -> None:
+    """Stamps 0.3 s ahead of the receive times: /episode marks (std_msgs/String, unstamped) received at 0 s and
+    1 s open and close the episode at 0.3 s and 1.3 s of the stamp clock."""
+    bag = hand_made_bag(tmp_path / "bag", marks=[(0.0, "start"), (1.0, "end")], stamp_offset=0.3)
+    data, report = extract_bag(bag)
+    assert next(iter(report.clock.values())).startswith("header stamps")
+    np.testing.assert_allclose(data.times, np.arange(10) / 10 + 0.35, atol=1e-9)
+
+
+def test_scans_at_the_first_and_last_odometry_samples_are_kept(tmp_path: Path) -> None:
+    """The pose is known at an odometry sample's time: a scan exactly at the first or the last one is inside
+    the odometry's span, even when the gap after the first sample is longer than max_odom_gap."""
+    def scan_at(t: float):
+        return ("/scan", "sensor_msgs/msg/LaserScan", int(t * S),
+                make_scan(int(t * S), np.full(BEAMS, 2.0), -math.pi, INCREMENT)[1])
+
+    data, report = extract_bag(hand_made_bag(tmp_path / "ends", extra=[scan_at(0.0), scan_at(4.0)]))
+    assert data.times[0] == 0.0 and data.times[-1] == 4.0 and len(data) == 42
+    assert report.dropped == {"no odometry at scan time": 1}  # 4.05 s only
+    np.testing.assert_allclose(data.poses[[0, -1]], [drive(0.0), drive(4.0)], atol=1e-9)
+    gap_after_first = hand_made_bag(tmp_path / "gap", extra=[scan_at(0.0)], odom_gap=(0.05, 0.6))  # 0.0, 0.6 ...
+    data, report = extract_bag(gap_after_first, ExtractOptions(min_episode_steps=1))
+    assert data.times[0] == 0.0 and report.dropped == {"no odometry at scan time": 7}  # 0.05 .. 0.55, 4.05
+
+
+def test_messages_out_of_time_order_in_the_file_are_aligned_by_time(tmp_path: Path) -> None:
+    """MCAP does not require log-time order (several writers, late chunks): the same recording written in reverse
+    gives the same samples, each scan's own ranges with the pose and command of its time."""
+    forward, _ = extract_bag(hand_made_bag(tmp_path / "fwd", goal=(5.0, 0.0), scan_range=lambda t: 1.0 + t / 4))
+    backward, _ = extract_bag(hand_made_bag(tmp_path / "bwd", goal=(5.0, 0.0), scan_range=lambda t: 1.0 + t / 4,
+                                            reverse=True))
+    assert len(forward) == 40 and np.ptp(forward.obs[:, 0]) > 0.1  # the scans differ from each other
+    for name in ("obs", "actions", "times", "poses", "commands", "episode_ids", "goals"):
+        np.testing.assert_array_equal(getattr(backward, name), getattr(forward, name), err_msg=name)
+
+
+def test_a_scan_at_a_marks_time_belongs_to_the_episode_the_mark_opens(tmp_path: Path) -> None:
+    scan_at_one = [("/scan", "sensor_msgs/msg/LaserScan", S, make_scan(S, np.full(BEAMS, 2.0), -math.pi,
+                                                                       INCREMENT)[1])]
+    hindsight, _ = extract_bag(hand_made_bag(tmp_path / "end", marks=[(1.0, "end")], extra=scan_at_one),
+                               ExtractOptions(clock="log"))
+    assert hindsight.num_episodes == 2
+    np.testing.assert_allclose(hindsight.times[hindsight.episode_starts], [0.05, 1.0])
+    started, _ = extract_bag(hand_made_bag(tmp_path / "start", marks=[(1.0, "start")], extra=scan_at_one),
+                             ExtractOptions(clock="log"))
+    assert started.num_episodes == 1 and started.times[0] == 1.0
+
+
+def test_hindsight_segments_are_counted_from_each_drives_start(tmp_path: Path) -> None:
+    """An end mark at 1.5 s, 0.72 s segments: the drive after the mark is cut 0.72 s after its own first scan
+    (1.55 s), not on the first drive's grid."""
+    bag = hand_made_bag(tmp_path / "bag", marks=[(1.5, "end")])
+    data, _ = extract_bag(bag, ExtractOptions(hindsight_segment=0.72))
+    np.testing.assert_allclose(data.times[data.episode_starts], [0.05, 0.85, 1.55, 2.35, 3.05, 3.75])
+
+
+def test_the_same_goal_sent_after_an_end_mark_starts_a_new_episode(tmp_path: Path) -> None:
+    """A repeated goal continues the open episode; after an end mark there is none open, so it starts one."""
+    again = [("/goal_pose", "geometry_msgs/msg/PoseStamped", 2 * S, make_goal(2 * S, 5.0, 0.0)[1])]
+    data, report = extract_bag(hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), marks=[(1.0, "end reached")],
+                                             extra=again))
+    assert data.num_episodes == report.episodes == 2 and len(data) == 30  # 0.05 .. 0.95, 2.05 .. 3.95
+    assert "kept: 30 in 2 episodes" in report.summary()
+    np.testing.assert_allclose(data.goals, [[5.0, 0.0]] * 30)
+
+
+def test_other_episode_messages_neither_end_nor_start_an_episode(tmp_path: Path) -> None:
+    data, report = extract_bag(hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), marks=[(2.0, "note: a person")]))
+    assert data.num_episodes == 1 and len(data) == 40 and "outside any episode" not in report.dropped
+
+
+def test_episode_marks_ignore_case_and_extra_spaces(tmp_path: Path) -> None:
+    bag = hand_made_bag(tmp_path / "bag", marks=[(0.0, "Start"), (1.0, " END  Collision "), (2.0, "START"),
+                                                 (3.0, "End")])
+    data, report = extract_bag(bag)
+    assert data.num_episodes == 1 and report.dropped["episodes ending 'collision'"] == 10
+    assert data.times.min() > 2.0 and data.times.max() < 3.0
+
+
+def test_a_stationary_stretch_splits_the_episode_even_without_a_time_gap(tmp_path: Path) -> None:
+    """With a max_scan_gap longer than the dropped stretch, the cut itself still starts a new episode."""
+    commands = ((0.0, 0.25, 0.1), (1.0, 0.0, 0.0), (2.5, 0.25, 0.1))
+    bag = hand_made_bag(tmp_path / "bag", commands=commands, still=(1.0, 2.5))
+    data, report = extract_bag(bag, ExtractOptions(drop_stationary=True, max_scan_gap=5.0))
+    assert report.dropped["stationary"] >= 12 and data.num_episodes == 2
+
+
+def test_standing_still_needs_both_a_zero_command_and_no_motion(tmp_path: Path) -> None:
+    """Commanded but not moving (stuck, or odometry frozen) and moving on a zero command (pushed, coasting) are
+    not the stationary stretches ``drop_stationary`` removes."""
+    stuck = hand_made_bag(tmp_path / "stuck", commands=((0.0, 0.25, 0.1),), still=(1.0, 2.5))
+    data, report = extract_bag(stuck, ExtractOptions(drop_stationary=True))
+    assert "stationary" not in report.dropped and len(data) == 40
+    pushed = hand_made_bag(tmp_path / "pushed", commands=((0.0, 0.25, 0.1), (1.0, 0.0, 0.0), (2.5, 0.25, 0.1)))
+    data, report = extract_bag(pushed, ExtractOptions(drop_stationary=True))
+    assert "stationary" not in report.dropped and len(data) == 40
+
+
+def test_a_turn_rate_outside_the_limits_alone_counts_as_clipped(tmp_path: Path) -> None:
+    data, report = extract_bag(hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), commands=((0.0, 0.3, -2.0),)))
+    assert report.clipped_commands == 40
+    np.testing.assert_allclose(data.actions[:, 1], -1.0)
+
+
+def test_scans_with_unusable_geometry_are_dropped_and_counted(tmp_path: Path) -> None:
+    bad = [("/scan", "sensor_msgs/msg/LaserScan", int(t * S),
+            make_scan(int(t * S), np.full(BEAMS, 2.0), -math.pi, INCREMENT, range_min=5.0, range_max=1.0)[1])
+           for t in (1.0, 2.0)]
+    data, report = extract_bag(hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), extra=bad))
+    assert report.dropped == {"no odometry at scan time": 1, "unusable scan geometry": 2}
+    assert len(data) == 40 and 1.0 not in data.times and 2.0 not in data.times
+
+
+def test_dropped_episodes_count_only_their_usable_scans(tmp_path: Path) -> None:
+    """The first command comes at 0.3 s and that drive ends in a collision: its first scans count as "no command
+    yet", the rest as the dropped episode, each scan once."""
+    bag = hand_made_bag(tmp_path / "bag", marks=[(1.0, "end collision")], commands=((0.3, 0.2, 0.0),))
+    data, report = extract_bag(bag)
+    assert report.dropped == {"no command yet": 3, "episodes ending 'collision'": 7, "no odometry at scan time": 1}
+    assert report.scans == len(data) + sum(report.dropped.values())
+
+
+def test_an_undecodable_message_in_a_sqlite3_bag_is_skipped_with_a_warning(tmp_path: Path) -> None:
+    from rosbags.rosbag2 import Writer
+
+    from iltd3_nav.bagio import jazzy_store
+
+    store = jazzy_store()
+    with Writer(tmp_path / "bag", version=9) as writer:
+        connections = {topic: writer.add_connection(topic, type_name, typestore=store) for topic, type_name in (
+            ("/scan", "sensor_msgs/msg/LaserScan"), ("/odom", "nav_msgs/msg/Odometry"),
+            ("/cmd_vel", "geometry_msgs/msg/Twist"))}
+        writer.write(connections["/cmd_vel"], 0, store.serialize_cdr(make_twist(0.2, 0.0)[1],
+                                                                      "geometry_msgs/msg/Twist"))
+        for k in range(10):
+            t = k * S // 10
+            writer.write(connections["/odom"], t, store.serialize_cdr(make_odom(t, 0.0, 0.0, 0.0)[1],
+                                                                       "nav_msgs/msg/Odometry"))
+            payload = store.serialize_cdr(make_scan(t + S // 20, np.full(BEAMS, 2.0), -math.pi, INCREMENT)[1],
+                                          "sensor_msgs/msg/LaserScan")
+            writer.write(connections["/scan"], t + S // 20, payload[:40] if k == 4 else payload)
+    data, report = extract_bag(tmp_path / "bag")
+    assert len(data) == 8
+    assert any(w.startswith(f"{tmp_path / 'bag'}: 1 undecodable messages skipped") for w in report.warnings)
+
+
+def test_saved_datasets_check_their_format_and_take_no_extraction_options(tmp_path: Path) -> None:
+    from iltd3_nav.dataset import Dataset
+
+    data, _ = extract([hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0))], ExtractOptions(period=0.2))
+    assert data.metadata["sample_period"] == 0.2
+    path = data.save(tmp_path / "data")  # the suffix is added, and the path returned is the file written
+    assert path == tmp_path / "data.npz" and path.exists()
+    np.testing.assert_array_equal(load_dataset(path).obs, data.obs)
+    with pytest.raises(DatasetError, match="options apply to bags"):
+        load_dataset(path, ExtractOptions())
+    future = Dataset(**{k: getattr(data, k) for k in Dataset.ARRAYS}, metadata={**data.metadata, "format_version": 2})
+    future.save(tmp_path / "future.npz")
+    with pytest.raises(DatasetError, match="unknown dataset format_version 2"):
+        load_dataset(tmp_path / "future.npz")
+
+
+def test_cli_adds_the_npz_suffix_and_overwrites_only_with_force(tmp_path: Path, capsys) -> None:
+    bag = str(hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0)))
+    assert main([bag, "-o", str(tmp_path / "out"), "--no-progress"]) == 0
+    assert (tmp_path / "out.npz").exists() and not (tmp_path / "out").exists()
+    assert f"wrote {tmp_path / 'out.npz'}" in capsys.readouterr().out
+    assert main([bag, "-o", str(tmp_path / "out"), "--no-progress"]) == 2  # out.npz exists
+    assert "exists" in capsys.readouterr().err
+    assert main([bag, "-o", str(tmp_path / "out.npz"), "--no-progress", "--force", "--period", "0.2"]) == 0
+    assert len(load_dataset(tmp_path / "out.npz")) == 20
+
+
+def test_two_odometry_samples_are_enough_to_interpolate(tmp_path: Path) -> None:
+    messages = [("/cmd_vel", "geometry_msgs/msg/Twist", 0, make_twist(0.2, 0.0)[1])]
+    messages += [("/odom", "nav_msgs/msg/Odometry", k * S // 10, make_odom(k * S // 10, k / 10, 0.0, 0.0)[1])
+                 for k in (1, 5)]
+    messages += [("/scan", "sensor_msgs/msg/LaserScan", k * S // 10,
+                  make_scan(k * S // 10, np.full(BEAMS, 2.0), -math.pi, INCREMENT)[1]) for k in (2, 3, 4)]
+    data, _ = extract_bag(write_bag(tmp_path / "bag", sorted(messages, key=lambda m: m[2])))
+    np.testing.assert_allclose(data.poses[:, 0], [0.2, 0.3, 0.4])
+
+
+def test_a_few_late_messages_do_not_make_the_clock_check_distrust_the_stamps(tmp_path: Path) -> None:
+    """The clock check takes the median offset: two scans delivered 3 s late (a stalled driver) stay on the
+    stamp clock with the rest, no fallback to receive times."""
+    late = [("/scan", "sensor_msgs/msg/LaserScan", int((t + 3.0) * S),
+             make_scan(int(t * S), np.full(BEAMS, 2.0), -math.pi, INCREMENT)[1]) for t in (1.0, 2.0)]
+    data, report = extract_bag(hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), extra=late))
+    assert next(iter(report.clock.values())) == "header stamps" and report.warnings == []
+    assert 1.0 in data.times and 2.0 in data.times and len(data) == 42
+
+
+def test_a_command_exactly_command_timeout_old_still_holds(tmp_path: Path) -> None:
+    """"Older than" the timeout expires; a scan 0.5 s after the command (exact in floats) still takes it."""
+    at = [("/scan", "sensor_msgs/msg/LaserScan", S // 2, make_scan(S // 2, np.full(BEAMS, 2.0), -math.pi,
+                                                                   INCREMENT)[1])]
+    data, _ = extract_bag(hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), extra=at),
+                          ExtractOptions(clock="log", command_timeout=0.5))
+    np.testing.assert_allclose(data.commands[np.isin(data.times, [0.45, 0.5, 0.55])], [[0.2, 0.0], [0.2, 0.0],
+                                                                                         [0.0, 0.0]])
+
+
+def test_standing_still_facing_the_yaw_wrap_is_stationary(tmp_path: Path) -> None:
+    """Heading jitter of 0.2 mrad around +-pi flips the wrapped yaw between +pi and -pi: that is no turn."""
+    heading = math.pi - 1e-4
+    messages = [("/cmd_vel", "geometry_msgs/msg/Twist", 0, make_twist(0.0, 0.0)[1])]
+    messages += [("/odom", "nav_msgs/msg/Odometry", k * S // 10, make_odom(k * S // 10, 1.0, 1.0,
+                                                                            heading * (-1) ** k)[1])
+                 for k in range(31)]
+    messages += [("/scan", "sensor_msgs/msg/LaserScan", k * S // 10 + S // 50,
+                  make_scan(k * S // 10 + S // 50, np.full(BEAMS, 2.0), -math.pi, INCREMENT)[1]) for k in range(30)]
+    bag = write_bag(tmp_path / "bag", sorted(messages, key=lambda m: m[2]))
+    kept, _ = extract_bag(bag)
+    assert len(kept) == 30 and np.abs(kept.poses[:, 2]).min() > 3.14
+    data, report = extract_bag(bag, ExtractOptions(drop_stationary=True))
+    assert len(data) == 0 and report.dropped == {"stationary": 30}
+
+
+def test_a_last_split_cut_inside_its_first_chunk_keeps_the_earlier_files(tmp_path: Path) -> None:
+    bag = hand_made_bag(tmp_path / "bag", goal=(5.0, 0.0), max_bag_duration=3.0)
+    last = bag / "bag_1.mcap"
+    with BagWriter(tmp_path / "other") as writer:
+        header = len(writer.files[0].read_bytes())
+    last.write_bytes(last.read_bytes()[:header + 20])  # killed while writing the file's first chunk
+    data, report = extract_bag(bag)
+    assert 0 < len(data) < 40 and any("bag_1.mcap" in w for w in report.warnings)
