@@ -163,6 +163,7 @@ class _FileStats:
     start_ns: int | None = None
     end_ns: int = 0
     count: int = 0
+    counts_before: dict[str, int] = field(default_factory=dict)  # each topic's messages in the earlier files
 
 
 class BagWriter:
@@ -240,6 +241,7 @@ class BagWriter:
         self.closed = True
         if self.failed:
             self._abandon_file()
+            self._recount_last_file()
             self._try_metadata()
             return
         try:
@@ -273,7 +275,7 @@ class BagWriter:
         self._mcap = Writer(self._stream, chunk_size=self.chunk_size,
                             compression=COMPRESSIONS[self.compression])
         self._mcap.start(profile="ros2", library="iltd3_nav.bagio (mcap-python)")
-        self._files.append(_FileStats(name))
+        self._files.append(_FileStats(name, counts_before={t.info.name: t.count for t in self._topics}))
         for topic in self._topics:
             self._register(topic)
         self._stream.flush()  # a crash right after a split leaves the header only: `iltd3 dataset` skips such a file
@@ -326,6 +328,26 @@ class BagWriter:
             with contextlib.suppress(OSError):
                 self._stream.close()
         self._mcap = self._stream = None
+
+    def _recount_last_file(self) -> None:
+        """After a write error: count what the abandoned file holds readable, not what was handed to it (the
+        failed write and the unflushed tail are lost), so metadata.yaml tells what a reader will find."""
+        if not self._files:
+            return
+        last = self._files[-1]
+        try:
+            contents = read_mcap(self.path / last.path)
+        except BagError:  # not even its header reached the disk
+            contents = McapContents(self.path / last.path)
+        readable: dict[str, int] = {}
+        messages = [m for m in contents.messages if m.channel_id in contents.channels]
+        for message in messages:
+            topic = contents.channels[message.channel_id].topic
+            readable[topic] = readable.get(topic, 0) + 1
+        for topic in self._topics:
+            topic.count = last.counts_before.get(topic.info.name, 0) + readable.get(topic.info.name, 0)
+        times = [message.log_time for message in messages]
+        last.count, last.start_ns, last.end_ns = len(times), min(times, default=None), max(times, default=0)
 
     def _try_metadata(self) -> None:
         """After a write error: metadata.yaml with the counts so far, if the disk takes even that."""

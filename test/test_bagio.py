@@ -245,6 +245,10 @@ def test_failed_writer_refuses_further_writes(tmp_path: Path) -> None:
         writer.write(topic, 2, string_cdr("refused"))
     writer.close()
     assert [m.data for m in read_mcap(tmp_path / "bag" / "bag_0.mcap").messages] == [string_cdr("kept")]
+    info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["message_count"] == 1, "metadata.yaml counts what is readable, not the write that failed"
+    assert [t["message_count"] for t in info["topics_with_message_count"]] == [1]
+    assert info["files"][0]["message_count"] == 1 and info["duration"]["nanoseconds"] == 0
 
 
 # -- mutation audit: behaviour the tests above did not pin ------------------------------------------------------
