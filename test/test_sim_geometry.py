@@ -107,3 +107,44 @@ def test_point_distances():
     points = np.array([[0.5, 0.5], [1.5, 0.5], [4.0, 0.5], [4.0, 1.9], [3.1, 1.5]])
     assert points_in_polygons(points, *stack_polygons([square, triangle])).tolist() == [True, False, True, True,
                                                                                           False]
+
+
+def test_range_limit_is_inclusive_and_applies_to_each_hit():
+    wall = [[2.0, -10.0, 2.0, 10.0]]
+    assert cast(wall, max_distance=2.0)[2] == pytest.approx(2.0)  # exactly at max_distance: seen
+    d = cast(wall, beams=12, max_distance=3.0)  # the beam at 60 deg meets the wall at 4 m > 3 m
+    assert d[6] == pytest.approx(2.0) and np.isinf(d[[4, 8]]).all()
+    assert cast([[9.8, -1.0, 9.8, 1.0]])[2] == pytest.approx(9.8)  # a segment just within range
+    assert cast(circles=[[10.3, 0.0, 0.5]])[2] == pytest.approx(9.8)  # centre beyond, surface within range
+
+
+def test_span_edges_hit_on_both_sides():
+    assert cast([[2.0, -1.0, 2.0, 0.0]])[2] == pytest.approx(2.0, abs=1e-12)  # endpoint at the span's end
+    assert cast([[2.0, 0.0, 2.0, -1.0]])[2] == pytest.approx(2.0, abs=1e-12)
+    assert cast(circles=[[2.0, -1.0, 1.0]])[2] == pytest.approx(2.0, abs=1e-9)  # tangent from the other side
+
+
+def test_a_segment_seen_edge_on_and_a_lidar_on_a_rim():
+    d = cast([[1.0, 0.0, 3.0, 0.0]], beams=8)  # the lidar on the segment's line
+    assert np.all(d[np.isfinite(d)] >= 1.0)
+    assert (cast(circles=[[0.5, 0.0, 0.5]], beams=8) == 0.0).all()  # on the rim counts as inside
+
+
+def test_no_beam_reads_nearer_than_the_nearest_obstacle():
+    rng = np.random.default_rng(3)
+    segs = rng.uniform(0, 10, (10, 4))
+    segs[:3, 1] = segs[:3, 3] = 5.0  # some segments along the lidars' rows
+    origins = np.stack([rng.uniform(0, 10, 5), np.full(5, 5.0)], axis=1)
+    d, offsets = cast_rays(origins, np.zeros(5), np.full(5, 360), segs, np.zeros((5, 0, 3)), 10.0)
+    nearest = point_segment_distance(origins, segs).min(axis=1)
+    for e in range(5):
+        scan = d[offsets[e]:offsets[e + 1]]
+        assert np.all(scan[np.isfinite(scan)] >= nearest[e] - 1e-9)
+
+
+def test_to_robot_frame():
+    from iltd3_nav.sim.geometry import to_robot_frame
+
+    pose = np.array([[1.0, 1.0, math.pi / 2]])
+    np.testing.assert_allclose(to_robot_frame(np.array([[[1.0, 3.0], [0.0, 1.0]]]), pose), [[[2.0, 0.0], [0.0, 1.0]]],
+                               atol=1e-12)

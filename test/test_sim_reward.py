@@ -39,3 +39,27 @@ def test_closeness_is_penalised_more_ahead_than_behind():
     behind[0] = 0.1
     assert obstacle_term(ahead, cfg) < obstacle_term(behind, cfg) < 0.0 == obstacle_term(np.ones(36), cfg)
     assert obstacle_term(np.zeros(36), cfg) == pytest.approx(RewardConfig().sector_weights(36).sum())
+
+
+def test_obstacle_weights_are_minus_0_1_ahead_and_sum_to_minus_1_8():
+    w = RewardConfig().sector_weights(36)
+    front = np.argmin(np.abs(sector_centers(36)))
+    assert w[front] == pytest.approx(-0.1 * (1 + math.cos(sector_centers(36)[front])) / 2)
+    assert w[front] < -0.099 and w.max() > -0.001
+    assert obstacle_term(np.zeros(36), RewardConfig()) == pytest.approx(-1.8)
+
+
+def test_obstacle_term_clips_p_to_zero_one():
+    cfg = RewardConfig()
+    assert obstacle_term(np.full(36, 2.0), cfg) == 0.0
+    assert obstacle_term(np.full(36, -1.0), cfg) == pytest.approx(obstacle_term(np.zeros(36), cfg))
+
+
+def test_every_reward_constant_is_used():
+    cfg = RewardConfig(success=10.0, collision=-5.0, goal_angle_weight=0.3, goal_distance_weight=0.2,
+                       velocity_weight=0.05, obstacle_weight=0.4, front_bias=0.0)
+    p = np.full(36, 0.5)
+    r = compute_reward(np.stack([p] * 3), np.full(3, 2.0), np.full(3, 0.5), np.full(3, 0.4), np.full(3, -0.6),
+                       np.array([True, False, False]), np.array([False, True, False]), cfg)
+    shaped = -0.3 * 0.5 - 0.2 * 2.0 + 36 * -0.4 * 0.5 - 0.05 * (0.6 + 0.4)
+    assert r[0] == 10.0 and r[1] == -5.0 and r[2] == pytest.approx(shaped)

@@ -40,3 +40,29 @@ def test_integration_is_exact_for_lines_and_arcs():
     for _ in range(50):
         pose = integrate_pose(pose, 0.4, -0.7, 0.02)
     np.testing.assert_allclose(pose, integrate_pose(start, 0.4, -0.7, 1.0), atol=1e-12)
+
+
+def test_defaults_match_the_documented_robot():
+    from iltd3_nav.sim.robot import RobotConfig
+
+    robot = RobotConfig()
+    assert robot.radius == 0.2 and robot.dt == 0.1 and robot.range_min == 0.12 and robot.range_max == 10.0
+    assert robot.limits == ActionLimits(0.0, 0.5, 1.0) and robot.accel_v is None and robot.accel_w is None
+
+
+def test_limits_with_a_minimum_speed_and_clipping_back():
+    limits = ActionLimits(0.1, 0.8, 2.0)
+    v, w = limits.to_si(np.array([[-1.0, 0.0], [1.0, 1.0]]))
+    np.testing.assert_allclose(v, [0.1, 0.8])
+    np.testing.assert_allclose(w, [0.0, 2.0])
+    np.testing.assert_allclose(limits.to_normalized(np.array([0.0, 2.0]), np.array([-5.0, 5.0])), [[-1, -1], [1, 1]])
+    with pytest.raises(ValueError):
+        ActionLimits(w_max=0.0)
+
+
+def test_yaw_wraps_and_small_turns_are_exact_arcs():
+    pose = integrate_pose(np.array([0.0, 0.0, 3.0]), 0.0, 1.0, 1.0)
+    assert pose[2] == pytest.approx(4.0 - 2 * math.pi) and -math.pi <= pose[2] < math.pi
+    v, w, dt = 0.5, 1e-3, 1.0  # dyaw = 1e-3: still an arc
+    pose = integrate_pose(np.array([0.0, 0.0, 0.0]), v, w, dt)
+    np.testing.assert_allclose(pose[:2], [v / w * math.sin(w * dt), v / w * (1 - math.cos(w * dt))], atol=1e-13)

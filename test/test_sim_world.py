@@ -71,3 +71,47 @@ def test_unknown_names_and_missing_files():
         load_world("nope")
     with pytest.raises(WorldError, match="does not exist"):
         load_world("/nonexistent/world.yaml")
+
+
+def test_world_keys_reach_the_world():
+    world = world_from_dict({
+        "bounds": [0, 0, 6, 6], "circles": [[2, 2, 0.5]], "polygons": [[[4, 4], [5, 4], [5, 5]]],
+        "time_limit": 12.5, "goal_tolerance": 0.4, "sampling": {"min_goal_distance": 1.5, "clearance": 0.3},
+        "moving": [{"radius": 0.2, "speed": 0.3, "waypoints": [[1, 5], [3, 5]], "phase": 0.25}],
+        "runs": [{"start": [1, 1, 0], "goal": [5, 1], "t0": 4.0}]})
+    assert world.time_limit == 12.5 and world.goal_tolerance == 0.4
+    assert world.min_goal_distance == 1.5 and world.clearance == 0.3
+    assert world.moving[0].phase == 0.25 and world.runs[0].t0 == 4.0
+    assert world.static_clearance(np.array([3.0, 2.0])) == pytest.approx(0.5)  # the circle
+    assert world.static_clearance(np.array([4.8, 4.3])) < 0.0  # inside the polygon
+    assert len(world.polygons) == 1
+
+
+def test_shipped_worlds_time_limits():
+    limits = {name: load_world(name).time_limit for name in WORLD_NAMES}
+    assert limits == {"train-1": 60.0, "train-2": 80.0, "train-3": 80.0, "train-4": 90.0, "test": 90.0}
+    assert all(load_world(name).goal_tolerance == 0.3 for name in WORLD_NAMES)
+
+
+def test_rotated_boxes_rotate_counter_clockwise():
+    world = world_from_dict({"bounds": [0, 0, 10, 10], "boxes": [[5, 5, 2, 0.2, 30]]})
+    along = np.array([5 + 0.9 * np.cos(np.radians(30)), 5 + 0.9 * np.sin(np.radians(30))])
+    assert world.static_clearance(along) < 0.0
+    assert world.static_clearance(np.array([5 + 0.9 * np.cos(np.radians(30)), 5 - 0.9 * np.sin(np.radians(30))])) > 0
+
+
+def test_sampled_start_yaws_cover_the_circle():
+    world = load_world("train-1")
+    rng = np.random.default_rng(0)
+    yaws = np.array([world.sample_episode(rng).start[2] for _ in range(40)])
+    assert yaws.min() < -2.0 and yaws.max() > 2.0
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"bounds": [0, 0, 5, 5], "moving": [{"radius": 0.0, "speed": 0.3, "area": [0, 0, 5, 5]}]}, "radius > 0"),
+    ({"bounds": [0, 0, 5, 5], "moving": [{"radius": 0.2, "speed": -0.3, "area": [0, 0, 5, 5]}]}, "speed >= 0"),
+    ({"bounds": [0, 0, 5, 5], "runs": [{"start": [1, 1], "goal": [3, 3]}]}, "run starts"),
+])
+def test_invalid_moving_obstacles_and_runs(data, message):
+    with pytest.raises(WorldError, match=message):
+        world_from_dict(data, "x.yaml")
