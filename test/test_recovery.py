@@ -128,3 +128,40 @@ def test_a_held_step_counts_as_standing_whatever_the_proposal():
     assert [active[0] for _, active in out] == [False] * 9 + [True] * 3
     assert np.allclose(out[9][0], [[-1.0, 1.0]]) and np.array_equal(out[8][0], DRIVE)
     assert not any(free(DRIVE, open_on("left"), k * 0.1, held=np.array([False]))[1][0] for k in range(12))
+
+
+@pytest.mark.parametrize("period", [0.1, 0.05, 0.025, 1 / 30])
+def test_stamps_summed_from_periods_keep_the_control_step_grid(period):
+    """A clock that adds its period each step (0.1 summed nine times is 0.8999999999999999) starts the recovery at
+    the 0.9 s step and turns exactly 1.5 s worth of steps: a threshold reached a rounding error early counts."""
+    rule, now, active = RotateRecovery(1), 0.0, []
+    for _ in range(round(4.0 / period)):
+        active.append(bool(rule(STAND, open_on("left"), now)[1][0]))
+        now += period
+    first = np.flatnonzero(active)[0]
+    assert first == round(0.9 / period) and sum(active[first:first + round(2.0 / period)]) == round(1.5 / period)
+
+
+@pytest.mark.parametrize("config, turn", [(RecoveryConfig(), -1.0), (RecoveryConfig(side_range=10.0), 1.0)])
+def test_the_open_side_is_judged_on_ranges_capped_at_side_range(config, turn):
+    """Left: 12 sectors at 5 m and 6 at 0.5 m; right: all 18 at 2.5 m. Capped at 3 m the right is more open
+    (45 m against 39 m); uncapped (side_range 10 m) the left (63 m)."""
+    obs = np.full((1, 38), 0.5, np.float32)  # 2.5 m everywhere
+    obs[0, 18:30], obs[0, 30:36] = 1.0, 0.1
+    executed, active = drive(RotateRecovery(1, config), [STAND] * 10, obs, 0.1)
+    assert active[-1] and executed[-1, 1] == turn
+
+
+def test_a_tie_between_the_sides_turns_left():
+    executed, active = drive(RotateRecovery(1), [STAND] * 10, np.full((1, 38), 0.4, np.float32), 0.1)
+    assert active[-1] and executed[-1, 1] == 1.0
+
+
+def test_a_clock_that_jumps_back_counts_standing_from_the_earlier_stamp():
+    """Sim time reset or a bag replayed from its start: standing counts from the earliest stamp seen, so the
+    recovery does not wait for the clock to catch up with the stamp standing started at."""
+    rule = RotateRecovery(1)
+    for now in (5.0, 5.1):
+        rule(STAND, open_on("left"), now)
+    active = [rule(STAND, open_on("left"), k * 0.1)[1][0] for k in range(12)]
+    assert active == [False] * 9 + [True] * 3

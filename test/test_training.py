@@ -387,3 +387,310 @@ def test_a_finished_run_that_ended_a_few_episodes_past_its_target_is_reused():
         check_reusable(Path("c.pt"), stored, fewer, agent)
     capped = {**stored, "run": {**run.to_dict(), "episodes": 20}, "progress": {"episodes": 6}}
     check_reusable(Path("c.pt"), capped, RunConfig(algorithm="td3", episodes=8), agent)  # resumed to 8
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The actor-critic loop on a scripted env (no simulator): exact logs, schedule, checkpoints, caps, resume. Fast.
+
+class ScriptedEnv:
+    """Env k of 3 ends each episode after 3 + k steps with outcome ("reached", "collision", "timeout")[k] and
+    reward k + 1 a step: in a fresh env the three end at vector steps 3, 4, 5, one episode each, in that order."""
+
+    OUTCOMES = ("reached", "collision", "timeout")
+
+    def __init__(self, world, num_envs):
+        assert num_envs == 3
+        self.world, self.num_envs, self.dt = world, num_envs, 0.1
+        self.steps = np.zeros(num_envs, np.int64)
+        self.ret = np.zeros(num_envs)
+
+    @property
+    def elapsed(self):
+        return self.steps * self.dt
+
+    def reset(self, seed=None):
+        self.steps[:], self.ret[:] = 0, 0.0
+        return np.zeros((3, 38), np.float32), {}
+
+    def step(self, action):
+        assert action.shape == (3, 2) and np.all(np.abs(action) <= 1.0)
+        self.steps += 1
+        reward = np.arange(1.0, 4.0)
+        self.ret += reward
+        done = self.steps >= 3 + np.arange(3)
+        info = {"outcome": np.where(done, np.array(self.OUTCOMES), ""),
+                "episode": {"r": self.ret.copy(), "l": self.steps.copy()}}
+        self.steps[done], self.ret[done] = 0, 0.0
+        return (np.zeros((3, 38), np.float32), reward.astype(np.float32), done & (np.arange(3) < 2),
+                done & (np.arange(3) == 2), info)
+
+
+@pytest.fixture
+def scripted(monkeypatch):
+    """Trainer pieces on the scripted env: returns (make a Trainer, the seeds envs were made with, the episode
+    counts each checkpoint was written at)."""
+    from iltd3_nav.agents.config import AgentConfig
+
+    seeds, checkpoints = [], []
+    save = training.Trainer.checkpoint
+
+    def recording_checkpoint(self):
+        checkpoints.append(self.counters["episodes"])
+        return save(self)
+
+    def scripted_env(world, run, seed):
+        seeds.append(seed)
+        return ScriptedEnv(world, run.num_envs)
+
+    monkeypatch.setattr(training, "make_env", scripted_env)
+    monkeypatch.setattr(training.Trainer, "checkpoint", recording_checkpoint)
+
+    def make(out, agent=None, **run):
+        config = RunConfig(**{"algorithm": "td3", "episodes": 9, "seed": 2, "num_envs": 3, "worlds": ("a", "b"),
+                              "switch_every": 3, "checkpoint_every": 100, **run})
+        agent = AgentConfig(**{"algorithm": config.algorithm, "hidden": (8,), "lstm_hidden": 4, "history": 2,
+                               "learning_starts": 10**6, "buffer_size": 500, "batch_size": 8, **(agent or {})})
+        out.mkdir(parents=True, exist_ok=True)
+        return training.Trainer(config, agent, out, progress=False, tensorboard=False)
+
+    return make, seeds, checkpoints
+
+
+def test_the_episode_log_has_each_episodes_own_world_outcome_columns_length_and_steps(tmp_path, scripted):
+    make, seeds, _ = scripted
+    make(tmp_path).train()
+    expected = []
+    for n in range(1, 10):
+        block, k = divmod(n - 1, 3)  # a fresh env per block: its three envs end one episode each, in order
+        outcome = ScriptedEnv.OUTCOMES[k]
+        expected.append({"episode": str(n), "world": "ab"[block % 2], "outcome": outcome,
+                         "success": str(int(outcome == "reached")), "collision": str(int(outcome == "collision")),
+                         "timeout": str(int(outcome == "timeout")), "length": str(3 + k),
+                         "time_s": str(round((3 + k) * 0.1, 2)), "reward": str(float((3 + k) * (k + 1))),
+                         "env_steps": str(15 * block + 3 * (3 + k))})
+    assert [{key: r[key] for key in expected[0]} for r in rows(tmp_path)] == expected
+    assert seeds == [2000, 2001, 2002], "each world block has its own seed (run seed * 1000 + block)"
+
+
+def test_checkpoints_are_written_every_checkpoint_every_episodes_and_at_the_end(tmp_path, scripted):
+    make, _, checkpoints = scripted
+    make(tmp_path, checkpoint_every=2).train()
+    assert checkpoints == [2, 4, 6, 8, 9]
+
+
+def test_max_minutes_stops_the_run_with_a_checkpoint_and_a_resume_without_it_goes_on(tmp_path, scripted):
+    make, _, checkpoints = scripted
+    trainer = make(tmp_path, max_minutes=1e-9)
+    trainer.train()
+    assert trainer.counters["episodes"] == 0 and checkpoints == [0]
+    resumed = training.Trainer.resume(tmp_path, episodes=None, progress=False, tensorboard=False, max_minutes=0.0)
+    assert resumed.run.max_minutes == 0.0
+    resumed.train()
+    assert resumed.counters["episodes"] == 9 and [int(r["episode"]) for r in rows(tmp_path)] == list(range(1, 10))
+
+
+def test_the_cap_bounds_this_invocations_time_not_the_runs_total(tmp_path, scripted):
+    """A resumed run that already trained an hour still gets its --max-minutes of new training."""
+    make, _, _ = scripted
+    trainer = make(tmp_path, max_minutes=1.0)
+    trainer.counters["wall_s"] = 3600.0
+    trainer.train()
+    assert trainer.counters["episodes"] == 9
+
+
+def test_a_resume_restores_counters_and_the_numpy_rng(tmp_path, scripted):
+    make, seeds, _ = scripted
+    trainer = make(tmp_path, episodes=6)
+    trainer.train()
+    saved = load_checkpoint(tmp_path / training.CHECKPOINT_NAME)
+    resumed = training.Trainer.resume(tmp_path, episodes=9, progress=False, tensorboard=False)
+    assert resumed.rng.bit_generator.state == trainer.rng.bit_generator.state == saved["trainer"]["rng"]
+    assert resumed.counters["episodes"] == 6 and resumed.counters["env_steps"] == 30
+    assert resumed.run.episodes == 9 and resumed.run.checkpoint_every == 100
+    resumed.train()
+    assert [r["world"] for r in rows(tmp_path)] == list("aaabbbaaa") and seeds == [2000, 2001, 2002]
+
+
+def test_the_rule_judges_the_proposals_before_the_noise_at_the_envs_clock_and_forgets_finished_episodes(
+        tmp_path, scripted, monkeypatch):
+    from iltd3_nav.agents.td3 import ActorCritic
+    from iltd3_nav.recovery import RotateRecovery
+
+    make, _, _ = scripted
+    explored, judged, resets = [], [], []
+    explore = ActorCritic.explore
+
+    def recording_explore(self, seq, valid, rng):
+        explored.append(explore(self, seq, valid, rng))
+        return explored[-1]
+
+    class RecordingRule(RotateRecovery):
+        def __call__(self, proposals, obs, stamp, executed=None, held=None):
+            judged.append((proposals.copy(), np.array(stamp, float), executed.copy()))
+            return super().__call__(proposals, obs, stamp, executed, held)
+
+        def reset(self, envs=None):
+            resets.append(np.array(envs).copy())
+            super().reset(envs)
+
+    monkeypatch.setattr(ActorCritic, "explore", recording_explore)
+    monkeypatch.setattr(training, "make_recovery", lambda run: RecordingRule(run.num_envs))
+    # learning from the first step, but never a batch to learn from: explore's noisy actions throughout
+    make(tmp_path, {"learning_starts": 0, "batch_size": 10**4}, episodes=3, recovery=True).train()
+    assert len(judged) == len(explored) == len(resets) == 5
+    for k, ((proposals, stamps, executed), (action, _, proposal)) in enumerate(zip(judged, explored, strict=True)):
+        assert np.array_equal(proposals, proposal) and np.array_equal(executed, action)
+        assert not np.array_equal(proposal, action), "noise was added to what is executed"
+        assert np.allclose(stamps, 0.1 * (k % np.array([3, 4, 5]))), "each env's time in its episode"
+    assert [r.tolist() for r in resets] == [[False] * 3] * 2 + [[True, False, False], [False, True, False],
+                                                                  [False, False, True]]
+
+
+def test_resume_refuses_every_setting_but_the_budget(tmp_path, capsys):
+    """Only --episodes, --max-minutes, --no-progress and --no-tensorboard may go with --resume: any other flag
+    would silently start another experiment in the same folder."""
+    allowed = {"resume", "out", "episodes", "max_minutes", "progress", "tensorboard", "help"}
+    checked = 0
+    for action in build_parser()._actions:
+        if action.dest in allowed or not action.option_strings:
+            continue
+        value = [] if action.nargs == 0 else [str(next(iter(action.choices))) if action.choices else "1"]
+        with pytest.raises(SystemExit):
+            train_main(["--resume", "--out", str(tmp_path / "nothing"), action.option_strings[0], *value])
+        assert f"drop --{action.dest.replace('_', '-')}" in capsys.readouterr().err, action.dest
+        checked += 1
+    assert checked > 30
+    assert not (tmp_path / "nothing").exists()
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# iltd3 reproduce without training or simulating: the statistics, the table and what main writes. Fast.
+
+def test_summarize_gives_mean_sample_std_min_max_over_seeds_and_skips_undefined():
+    from iltd3_nav.reproduce import METRICS, summarize
+
+    results = [{**dict.fromkeys(METRICS, None), "success_rate": v, "avg_time_s": t}
+               for v, t in ((0.2, None), (0.4, 10.0), (0.9, 14.0))]
+    s = summarize(results)
+    assert s["success_rate"] == pytest.approx({"mean": 0.5, "std": np.sqrt(0.13), "min": 0.2, "max": 0.9, "n": 3})
+    assert s["avg_time_s"] == pytest.approx({"mean": 12.0, "std": np.sqrt(8.0), "min": 10.0, "max": 14.0, "n": 2})
+    assert s["avg_reward"] is None and s["collisions"] is None
+    assert summarize(results[1:2])["avg_time_s"] == {"mean": 10.0, "std": 0.0, "min": 10.0, "max": 10.0, "n": 1}
+
+
+def test_the_markdown_table_labels_each_row_and_scales_success_to_percent():
+    from iltd3_nav.reproduce import markdown_table, summarize
+
+    def result(seed, success, time_s, reward, collisions, timeouts):
+        return {"seed": seed, "success_rate": success, "avg_time_s": time_s, "avg_reward": reward,
+                "collisions": collisions, "timeouts": timeouts, "trained_episodes": 10}
+
+    td3 = [result(0, 0.5, 20.0, 100.0, 3, 2), result(1, 0.7, 22.0, 140.0, 1, 2)]
+    td3[1]["trained_episodes"] = 7  # stopped by --max-minutes
+    dwa = [result(0, 0.9, 30.0, 50.0, 0, 1)]
+    rows_ = [{"method": "td3", "per_seed": td3, "summary": summarize(td3), "safety_summary": summarize(td3)},
+             {"method": "dwa", "per_seed": dwa, "summary": summarize(dwa)}]
+    settings = {"eval_episodes": 10, "beams": 72, "command": "iltd3 reproduce x", "wall_clock_s": 120.0,
+                "machine": "m", "git_revision": "abc", "episodes": 10, "max_minutes_per_run": 5.0, "safety": True}
+    lines = markdown_table(rows_, settings).splitlines()
+    assert lines[2] == "| TD3 | 2 | 60.0 ± 14.1 | 21.0 ± 1.4 | 120 ± 28 | 2.0 ± 1.4 | 2.0 ± 0.0 | 60.0 ± 14.1 |"
+    assert lines[3] == "| DWA (classical) | 1 | 90.0 | 30.0 | 50 | 0.0 | 1.0 | - |"
+    assert "10 test runs each (72 beams)" in lines[5] and "2.0 min on m; git abc" in lines[5]
+    assert lines[6] == "Stopped before 10 RL episodes by `--max-minutes 5` (episodes trained): TD3 seed 1 (7)."
+
+
+def test_reproduce_trains_each_seed_of_each_method_and_writes_one_row_each(tmp_path, monkeypatch, capsys):
+    import iltd3_nav.evaluation
+    import iltd3_nav.sim.render
+    from iltd3_nav import reproduce
+    from iltd3_nav.reproduce import LABELS, METRICS, TABLE_BASELINES
+
+    trained, pngs = [], []
+
+    def fake_train_run(algorithm, seed, run_dir, run, agent, progress):
+        trained.append((algorithm, seed, run_dir.name, run.episodes, agent.bc_mode_width))
+        return Path(f"{algorithm}-{seed}.pt"), 4
+
+    def fake_evaluate(controller, args):  # success = seed / 10 for learned models, 0.5 for baselines
+        kind, name = controller
+        success = int(Path(name).stem.split("-")[-1]) / 10 if kind == "policy" else 0.5
+        return {**dict.fromkeys(METRICS, 1.0), "success_rate": success, "episodes": args.eval_episodes}, []
+
+    monkeypatch.setattr(reproduce, "train_run", fake_train_run)
+    monkeypatch.setattr(reproduce, "evaluate_controller", fake_evaluate)
+    monkeypatch.setattr(reproduce, "reward_curves", lambda root, algos, seeds, path: pngs.append(path.name))
+    monkeypatch.setattr(iltd3_nav.evaluation, "PolicyController", lambda model: ("policy", str(model)))
+    monkeypatch.setattr(iltd3_nav.evaluation, "make_controller", lambda name=None, **kw: ("baseline", name))
+    monkeypatch.setattr(iltd3_nav.sim.render, "save_png", lambda world, trajectories, path: pngs.append(path.name))
+    out = tmp_path / "results"
+    assert reproduce.main(["--algos", "il", "td3", "--seeds", "3", "5", "--episodes", "4", "--bc-mode-width", "0.2",
+                           "--runs", str(tmp_path / "runs"), "--out", str(out), "--no-progress"]) == 0
+    assert trained == [("il", 3, "il-s3", 4, 0.2), ("il", 5, "il-s5", 4, 0.2), ("td3", 3, "td3-s3", 4, 0.2),
+                       ("td3", 5, "td3-s5", 4, 0.2)]
+    table = json.loads((out / "table2.json").read_text())
+    assert [r["method"] for r in table["rows"]] == ["il", "td3", *TABLE_BASELINES]
+    assert TABLE_BASELINES == ("dwa", "expert", "teacher", "dwa-teacher")
+    for row in table["rows"][:2]:
+        assert [s["seed"] for s in row["per_seed"]] == [3, 5] and [s["success_rate"] for s in row["per_seed"]] == [
+            0.3, 0.5]
+        assert row["summary"]["success_rate"] == pytest.approx(
+            {"mean": 0.4, "std": np.sqrt(0.02), "min": 0.3, "max": 0.5, "n": 2})
+    assert "trained_episodes" not in table["rows"][0]["per_seed"][0]
+    assert table["rows"][1]["per_seed"][0]["trained_episodes"] == 4
+    assert all(r["summary"]["success_rate"]["n"] == 1 for r in table["rows"][2:])
+    assert {"seeds", "episodes", "eval_episodes", "beams", "command", "wall_clock_s", "git_revision",
+            "bc_mode_width"} <= set(table["settings"]) and table["settings"]["seeds"] == [3, 5]
+    md = (out / "table2.md").read_text()
+    assert all(f"| {LABELS[m]} | " in md for m in ("il", "td3", *TABLE_BASELINES))
+    assert "| IL | 2 | 40.0 ± 14.1 |" in md
+    assert pngs == ["trajectories_il.png", "trajectories_td3.png",
+                    *(f"trajectories_{b}.png" for b in TABLE_BASELINES), "reward_curves.png"]
+
+
+def test_train_run_trains_the_asked_algorithm_and_seed(tmp_path, monkeypatch):
+    from iltd3_nav import reproduce
+    from iltd3_nav.agents.config import AgentConfig
+
+    made = []
+
+    class FakeTrainer:
+        def __init__(self, run, agent, out, progress, tensorboard):
+            made.append((run, agent, out))
+            self.run, self.counters = run, {"episodes": 0, "il_done": False}
+
+        def train(self):
+            self.counters["episodes"] = self.run.episodes + 1
+
+    monkeypatch.setattr(reproduce, "Trainer", FakeTrainer)
+    monkeypatch.setattr(reproduce, "export_checkpoint", lambda run_dir, model: model)
+    model, episodes = reproduce.train_run("td3", 7, tmp_path / "td3-s7", RunConfig(episodes=4, seed=0),
+                                          AgentConfig(algorithm="il-td3"), False)
+    (run, agent, out), = made
+    assert (run.algorithm, run.seed, run.episodes, agent.algorithm) == ("td3", 7, 4, "td3")
+    assert out == tmp_path / "td3-s7" and model == tmp_path / "td3-s7" / "model.pt" and episodes == 5
+
+
+def test_a_run_is_reused_only_for_the_same_experiment():
+    from iltd3_nav.agents.config import AgentConfig
+    from iltd3_nav.reproduce import check_reusable
+
+    def stored(run, agent, episodes=None):
+        return {"run": run.to_dict(), "agent_config": agent.to_dict(),
+                "progress": {"episodes": run.episodes if episodes is None else episodes}}
+
+    for algorithm in ("il", "td3"):
+        run, agent = RunConfig(algorithm=algorithm, episodes=8), AgentConfig(algorithm=algorithm)
+        had = stored(run, agent)
+        for same in (RunConfig(algorithm=algorithm, episodes=8, max_minutes=3.0, checkpoint_every=5),
+                     RunConfig(algorithm=algorithm, episodes=12)):
+            check_reusable(Path("c.pt"), had, same, agent)  # a budget, not another experiment
+        with pytest.raises(ValueError, match=r"seed 0 \(asked: 1\)"):
+            check_reusable(Path("c.pt"), had, RunConfig(algorithm=algorithm, episodes=8, seed=1), agent)
+        with pytest.raises(ValueError, match=r"lr 0\.0005 \(asked: 0\.001\)"):
+            check_reusable(Path("c.pt"), had, run, AgentConfig(algorithm=algorithm, lr=1e-3))
+        other_teacher = RunConfig(algorithm=algorithm, episodes=8, teacher="dwa")
+        if algorithm == "il":
+            with pytest.raises(ValueError, match=r"teacher 'planner' \(asked: 'dwa'\)"):
+                check_reusable(Path("c.pt"), had, other_teacher, agent)
+        else:
+            check_reusable(Path("c.pt"), had, other_teacher, agent)  # td3 never used a teacher
