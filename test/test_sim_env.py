@@ -544,6 +544,26 @@ def test_a_loop_through_a_wall_makes_its_disc_wait_and_turn_back():
     assert env.obstacle_positions[0, 0, 0] < 5.0
 
 
+def test_a_disc_placed_in_contact_moves_out_of_it_and_never_deeper():
+    # loop 0 grazes the circle where its phase puts it (x = 5); loops 1 and 2 start on the same point
+    world = world_from_dict({"name": "graze", "bounds": [0, 0, 10, 10], "circles": [[5.0, 5.3, 0.3]], "moving": [
+        {"radius": 0.25, "speed": 0.4, "waypoints": [[2, 5], [8, 5]], "phase": 0.25},
+        {"radius": 0.25, "speed": 0.3, "waypoints": [[1, 2], [4, 2]], "phase": 0.25},
+        {"radius": 0.25, "speed": 0.3, "waypoints": [[2.5, 0.5], [2.5, 3.5]], "phase": 0.25}]})
+    env = VecNavEnv(world, 1, beams=16, autoreset=False)
+    env.reset(options={"runs": [Run((8.0, 8.0, 0.0), (9.0, 9.0))]})
+    clearance = world.static_clearance(env.obstacle_positions[0, 0])
+    separation = np.linalg.norm(env.obstacle_positions[0, 1] - env.obstacle_positions[0, 2])
+    assert clearance < 0.25 and separation < 0.5
+    for _ in range(40):
+        env.step_velocities(0.0, 0.0)
+        now = world.static_clearance(env.obstacle_positions[0, 0])
+        apart = np.linalg.norm(env.obstacle_positions[0, 1] - env.obstacle_positions[0, 2])
+        assert now >= min(clearance, 0.25) - 1e-9 and apart >= min(separation, 0.5) - 1e-9
+        clearance, separation = now, apart
+    assert clearance >= 0.25 and separation >= 0.5
+
+
 def test_random_walkers_start_away_from_the_robot_and_predictions_extrapolate_their_velocity():
     world = world_from_dict({"name": "pen", "bounds": [0, 0, 10, 10], "moving": [
         {"radius": 0.3, "speed": 0.5, "area": [1.0, 1.0, 9.0, 9.0]}]})
@@ -569,26 +589,24 @@ PEN = world_from_dict({"name": "pen", "bounds": [0, 0, 10, 10], "moving": [
     {"radius": 0.3, "speed": 0.5, "area": [3.0, 3.0, 5.0, 4.0]}]})
 
 
-def test_random_walkers_keep_their_disc_inside_their_area():
-    env = VecNavEnv(PEN, 8, beams=16, seed=0, autoreset=False)
-    env.reset(options={"runs": [Run((8.0, 8.0, 0.0), (9.0, 9.0))] * 8})
-    inside = _inside_inset(env.obstacle_positions[:, 0], PEN.moving[0].area, 0.3)
-    assert inside.sum() >= 3
-    for _ in range(40):
-        env.step_velocities(0.0, 0.0)
-        assert np.all(_inside_inset(env.obstacle_positions[inside, 0], PEN.moving[0].area, 0.3))
-
-
-@pytest.mark.xfail(strict=True, reason="known bug: walkers are placed anywhere in their area (env.py "
-                   "_place_obstacles), not inset by their radius; one placed within its radius of the edge never moves")
-def test_random_walkers_start_inside_their_area_inset_by_their_radius_and_move():
+def test_random_walkers_start_and_stay_inside_their_area_inset_by_their_radius_and_move():
     env = VecNavEnv(PEN, 8, beams=16, seed=0, autoreset=False)
     env.reset(options={"runs": [Run((8.0, 8.0, 0.0), (9.0, 9.0))] * 8})
     start = env.obstacle_positions[:, 0].copy()
-    for _ in range(20):
-        env.step_velocities(0.0, 0.0)
     assert np.all(_inside_inset(start, PEN.moving[0].area, 0.3))
+    for _ in range(40):
+        env.step_velocities(0.0, 0.0)
+        assert np.all(_inside_inset(env.obstacle_positions[:, 0], PEN.moving[0].area, 0.3))
     assert np.all(np.linalg.norm(env.obstacle_positions[:, 0] - start, axis=-1) > 0.0)
+
+
+def test_no_walker_of_the_fixed_test_runs_stands_still():
+    env = VecNavEnv("test", 50, beams=8, seed=0, autoreset=False)
+    env.reset(seed=0)
+    start = env.obstacle_positions[:, env._is_walker].copy()
+    for _ in range(50):
+        env.step_velocities(0.0, 0.0)
+    assert np.all(np.linalg.norm(env.obstacle_positions[:, env._is_walker] - start, axis=-1) > 0.0)
 
 
 def test_sampled_starts_keep_clear_of_the_discs():

@@ -56,6 +56,7 @@ def test_boxes_become_closed_polygons():
     ("walls: [[0, 0, 1, 1]]", "needs at least 'bounds"),
     ("bounds: [0, 0, 5, 5]\nwalls: [[0, 0, 1]]", "'walls' must be"),
     ("bounds: [0, 0, 5, 5]\nmoving: [{radius: 0.2, speed: 0.3}]", "exactly one of"),
+    ("bounds: [0, 0, 5, 5]\nmoving: [{radius: 0.2, speed: 0.3, area: [1, 1, 3, 1.4]}]", "wider and taller than"),
     ("bounds: [0, 0, 5, 5\n", "not valid YAML"),
 ])
 def test_bad_world_files_name_file_and_problem(tmp_path, text, message):

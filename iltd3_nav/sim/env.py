@@ -101,6 +101,13 @@ def terminal_observations(next_obs: np.ndarray, info: dict) -> np.ndarray:
     return final
 
 
+def _squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared distances between every point of a (E, M, 2) and every point of b (E, M, 2), (E, M, M)."""
+    dx = a[:, :, None, 0] - b[:, None, :, 0]
+    dy = a[:, :, None, 1] - b[:, None, :, 1]
+    return dx * dx + dy * dy
+
+
 class _Loops:
     """Closed waypoint loops of all moving obstacles, padded to one array for vectorised lookup."""
 
@@ -190,6 +197,7 @@ class VecNavEnv:
         m = len(self.world.moving)
         self.obstacle_radii = np.array([o.radius for o in self.world.moving], dtype=np.float64)
         self._base_speed = np.array([o.speed for o in self.world.moving], dtype=np.float64)
+        self._phase = np.array([o.phase for o in self.world.moving], dtype=np.float64)
         self._is_walker = np.array([o.area is not None for o in self.world.moving], dtype=bool)
         self._walkers, self._loop_discs = np.flatnonzero(self._is_walker), np.flatnonzero(~self._is_walker)
         self._static_check = self._is_walker | ~self._loops.clear_of(self.world, self.obstacle_radii)
@@ -297,7 +305,7 @@ class VecNavEnv:
             self._place(int(i), run)
         self.twist[ids] = 0.0
         self._clear_bound[ids] = -np.inf
-        self._static_bound[ids] = -np.inf
+        self._static_bound[ids] = self.world.static_clearance(self.obstacle_positions[ids])
         self.outcome[ids] = ""
         self.steps[ids] = 0
         self.episode_return[ids] = 0.0
@@ -351,29 +359,26 @@ class VecNavEnv:
         self.goal[i] = run.goal
 
     def _place_obstacles(self, i: int, t0: float, start: np.ndarray) -> None:
-        """Loop followers at their phase advanced by t0; random walkers at free points >= 1 m from the start
-        (the last of 100 candidates if none is). A walker is kept clear of the discs before it in the world's list
-        at their positions of this env's previous episode (all zero at the first): the loop discs are placed only
-        after the walkers. Placing them first changes walker starts in some of the fixed test runs (the expert
-        then reaches 88 % instead of 90 %), so the benchmark keeps this order."""
-        for k, obstacle in enumerate(self.world.moving):
-            self._direction[i, k] = 1.0
-            self._heading[i, k] = self._rng.uniform(-math.pi, math.pi)
-            if obstacle.area is None:
-                self._arc[i, k] = obstacle.phase * self._loops.length[k] + self._speed[i, k] * t0
-            else:
-                x0, y0, x1, y1 = obstacle.area
-                for _ in range(100):
-                    p = self._rng.uniform((x0, y0), (x1, y1))
-                    others = np.hypot(*(self.obstacle_positions[i, :k] - p).T) - self.obstacle_radii[:k]
-                    if (self.world.static_clearance(p) > obstacle.radius and np.all(others > obstacle.radius)
-                            and np.hypot(*(p - start)) > obstacle.radius + 1.0):
-                        break
-                self.obstacle_positions[i, k] = p
-        if len(self.world.moving):
-            loop_pos = self._loops.position(self._arc[i][None])[0]
-            self.obstacle_positions[i] = np.where(self._is_walker[:, None], self.obstacle_positions[i], loop_pos)
-            self.obstacle_velocities[i] = 0.0
+        """Loop followers at their phase advanced by t0; then random walkers at free points of their area inset by
+        their radius (where their moves are allowed), clear of every disc placed before them and >= 1 m from the
+        start (the last of 100 candidates if none is)."""
+        self._direction[i] = 1.0
+        self._heading[i] = self._rng.uniform(-math.pi, math.pi, len(self.world.moving))
+        self._arc[i] = self._phase * self._loops.length + self._speed[i] * t0
+        self.obstacle_positions[i] = self._loops.position(self._arc[i][None])[0]
+        self.obstacle_velocities[i] = 0.0
+        placed = ~self._is_walker
+        for k in self._walkers:
+            radius = self.obstacle_radii[k]
+            low, high = self._areas[k, :2] + radius, self._areas[k, 2:] - radius
+            for _ in range(100):
+                p = self._rng.uniform(low, high)
+                others = np.hypot(*(self.obstacle_positions[i, placed] - p).T) - self.obstacle_radii[placed]
+                if (self.world.static_clearance(p) > radius and np.all(others > radius)
+                        and np.hypot(*(p - start)) > radius + 1.0):
+                    break
+            self.obstacle_positions[i, k] = p
+            placed[k] = True
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray):
@@ -490,7 +495,9 @@ class VecNavEnv:
     def _move_obstacles(self, h: float) -> None:
         """One substep of the moving discs; a disc whose next position is blocked waits and turns around.
 
-        Blocked means: inside a static obstacle, overlapping another disc, or leaving a random walk's area.
+        Blocked means: deeper inside a static obstacle or another disc, or leaving a random walk's area. A disc
+        placed in contact at an episode start (a loop follower whose loop grazes an obstacle, at its phase) may move
+        out of it; it cannot move deeper, which would otherwise pin it there all episode.
         Discs ignore the robot (like the paper's moving obstacles): they cross its path and can run into it.
         """
         if not self.obstacle_radii.size:
@@ -513,18 +520,16 @@ class VecNavEnv:
         check = self._static_check & (bound < r)
         if check.any():
             exact = self.world.static_clearance(proposal[check])
-            blocked[check] = exact < r[np.nonzero(check)[1]]
+            blocked[check] = (exact < r[np.nonzero(check)[1]]) & (exact < self._static_bound[check])
             bound[check] = exact
         area = self._areas[None]
         blocked |= walker & ((proposal[..., 0] < area[..., 0] + r) | (proposal[..., 1] < area[..., 1] + r)
                              | (proposal[..., 0] > area[..., 2] - r) | (proposal[..., 1] > area[..., 3] - r))
-        both = r[:, None] + r[None, :]
+        both = (r[:, None] + r[None, :]) ** 2
+        now = _squared_distances(self.obstacle_positions, self.obstacle_positions)  # 0 to itself: never blocks
         for others in (self.obstacle_positions, proposal):
-            dx = proposal[:, :, None, 0] - others[:, None, :, 0]
-            dy = proposal[:, :, None, 1] - others[:, None, :, 1]
-            overlap = dx * dx + dy * dy < both * both
-            overlap[:, np.arange(r.size), np.arange(r.size)] = False
-            blocked |= np.any(overlap, axis=-1)
+            apart = _squared_distances(proposal, others)
+            blocked |= np.any((apart < both) & (apart < now), axis=-1)
         new = np.where(blocked[..., None], self.obstacle_positions, proposal)
         self._static_bound = np.where(blocked, self._static_bound, bound)
         self.obstacle_velocities = (new - self.obstacle_positions) / h

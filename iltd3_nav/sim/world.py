@@ -171,6 +171,9 @@ def world_from_dict(data: dict, source: str = "<dict>") -> World:
         if (m.waypoints is None) == (m.area is None) or m.radius <= 0 or m.speed < 0:
             raise WorldError(f"{source}: each moving obstacle needs radius > 0, speed >= 0 and "
                              "exactly one of 'waypoints' or 'area'")
+        if m.area is not None and min(m.area[2] - m.area[0], m.area[3] - m.area[1]) <= 2 * m.radius:
+            raise WorldError(f"{source}: a random walker's area {list(m.area)} must be wider and taller than "
+                             f"its diameter {2 * m.radius:g} m")
     if len(world.runs) and len({len(r.start) for r in world.runs} | {3}) != 1:
         raise WorldError(f"{source}: run starts must be [x, y, yaw]")
     return world
