@@ -7,7 +7,7 @@ A world file (see ``worlds/*.yaml``; users author their own and pass its path) h
   ``circles`` (``[cx, cy, r]``) and ``polygons`` (vertex lists) - the static map.
 - ``moving``: discs ``{radius, speed, waypoints: [[x, y], ...], phase}`` following a closed loop (``phase`` in
   [0, 1) is where on the loop it starts) or ``{radius, speed, area: [x_min, y_min, x_max, y_max]}`` doing a
-  bounded random walk. Speeds in m/s.
+  bounded random walk (the disc stays inside ``area``, which must be wider and taller than it). Speeds in m/s.
 - ``runs``: fixed episodes ``{start: [x, y, yaw], goal: [x, y], t0}`` (``t0`` s: how far the waypoint loops
   have advanced at the start). Worlds without runs sample free starts and goals (``sampling``).
 - ``time_limit`` (s), ``goal_tolerance`` (m), ``sampling: {min_goal_distance, clearance}``.
