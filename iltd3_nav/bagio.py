@@ -19,6 +19,7 @@ import io
 import os
 import struct
 import time
+from collections import Counter
 from collections.abc import Callable, Container, Iterable
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -339,13 +340,10 @@ class BagWriter:
             contents = read_mcap(self.path / last.path)
         except BagError:  # not even its header reached the disk
             contents = McapContents(self.path / last.path)
-        readable: dict[str, int] = {}
         messages = [m for m in contents.messages if m.channel_id in contents.channels]
-        for message in messages:
-            topic = contents.channels[message.channel_id].topic
-            readable[topic] = readable.get(topic, 0) + 1
+        readable = Counter(contents.channels[m.channel_id].topic for m in messages)
         for topic in self._topics:
-            topic.count = last.counts_before.get(topic.info.name, 0) + readable.get(topic.info.name, 0)
+            topic.count = last.counts_before.get(topic.info.name, 0) + readable[topic.info.name]
         times = [message.log_time for message in messages]
         last.count, last.start_ns, last.end_ns = len(times), min(times, default=None), max(times, default=0)
 
