@@ -399,10 +399,16 @@ def test_goals_from_topic_frames_refused_and_cancel(launch, ros_env, model):
 
 
 def test_goal_reached_stops_and_reports(launch, rig, model):
-    start_navigator(launch, model, "goal_x:=0.1", "goal_y:=0.0")  # the rig's robot sits at the origin
+    # Drive towards a far goal first: commands arriving prove the cmd_vel link is up, so the single stop sent
+    # on arrival cannot be lost to discovery (a goal reached at the first scan was, once in CI).
+    start_navigator(launch, model, "goal_x:=5.0", "goal_y:=0.0")
     rig.connected()
-    assert rig.until(lambda: rig.state() == "reached"), rig.status
-    assert rig.commands and rig.commands[-1][1:] == (0.0, 0.0)
+    assert rig.until(lambda: rig.state() == "navigating" and rig.commands), rig.status
+    rig.send_goal(0.1, 0.0)  # the rig's robot sits at the origin
+    assert rig.until(lambda: rig.state() == "reached" and rig.commands[-1][1:] == (0.0, 0.0)), rig.status
+    count = len(rig.commands)
+    rig.until(lambda: False, timeout=0.5)
+    assert len(rig.commands) == count  # one stop, then silence
 
 
 class Recorder:
