@@ -1,5 +1,7 @@
 """The privileged expert, the DWA baseline and the two teachers drive real episodes."""
 
+from dataclasses import replace
+
 import numpy as np
 
 from iltd3_nav.evaluation import Controller, run_episodes
@@ -29,6 +31,14 @@ def test_expert_reaches_goals_in_the_test_world():
     trajectories = run_episodes(expert, "test", [0, 6, 20], beams=360)
     assert [t.outcome for t in trajectories] == ["reached"] * 3
     assert all(t.min_clearance > 0 for t in trajectories)
+
+
+def test_expert_reaches_every_test_goal_on_the_static_map():
+    # Its lookahead once credited the way ahead through walls: a robot facing a corner of the 0.8 m gap, too close
+    # to pass it, stood there (6 of these 50 runs timed out; 2 of the runs with the discs too)
+    trajectories = run_episodes(ExpertController(), replace(load_world("test"), moving=()), list(range(50)), beams=8)
+    assert [t.run for t in trajectories if t.outcome != "reached"] == []
+    assert min(t.min_clearance for t in trajectories) > 0
 
 
 def test_expert_follows_goal_changes_under_autoreset():

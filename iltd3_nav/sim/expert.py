@@ -34,6 +34,11 @@ BLOCKED = 1e6
 """Field cost of a cell the robot cannot occupy (finite, so the sweeps' arithmetic stays exact)."""
 
 
+_AHEAD_SAMPLES = np.array([0.25, 0.5, 0.75, 1.0])
+"""Fractions of ``lookahead`` at which the straight way ahead of an arc's end is checked for static clearance
+(evenly spaced: the way counts up to the last clear one before the first that is not)."""
+
+
 class CostField:
     """Cost-to-go fields of several goals over one world's static map, computed as one batched relaxation.
 
@@ -173,8 +178,13 @@ class Expert:
 
         end = traj[:, :, -1]
         to_go = self.field.lookup(self._fields, end[..., :2])
-        ahead = end[..., :2] + self.lookahead * np.stack([np.cos(end[..., 2]), np.sin(end[..., 2])], axis=-1)
-        # half the cost-to-go a little ahead of where the arc ends: turning towards the way down counts
+        heading = np.stack([np.cos(end[..., 2]), np.sin(end[..., 2])], axis=-1)
+        # half the cost-to-go a little ahead of where the arc ends: turning towards the way down counts, as far as
+        # that way is open (through a wall it would credit a robot facing a corner it cannot pass, and it stood)
+        along = end[..., None, :2] + self.lookahead * _AHEAD_SAMPLES[:, None] * heading[..., None, :]
+        open_ahead = self.field.clearance_at(along) - radius >= self.static_margin  # (E, K, S)
+        reach = np.concatenate([[0.0], _AHEAD_SAMPLES])[np.cumprod(open_ahead, axis=-1).sum(axis=-1)]
+        ahead = end[..., :2] + self.lookahead * reach[..., None] * heading
         to_go = 0.5 * to_go + 0.5 * np.minimum(self.field.lookup(self._fields, ahead), to_go + 2 * self.lookahead)
         reached = np.hypot(*(xy - goal[:, None, None, :]).transpose(3, 0, 1, 2)) < self.world.goal_tolerance
         hits_goal = reached.any(-1)
