@@ -41,6 +41,15 @@ def test_expert_reaches_every_test_goal_on_the_static_map():
     assert min(t.min_clearance for t in trajectories) > 0
 
 
+def test_expert_meets_its_target_on_the_50_test_runs():
+    # the issue's >= 90 %, as `iltd3 evaluate --baseline expert` measures it (float64: the same on any machine);
+    # 88 % before its lookahead fix (runs 8 and 26 timed out), 94 % before its fallback took the command that
+    # stays safe longest (run 30 drove into the map, squeezed by a disc)
+    trajectories = run_episodes(ExpertController(), "test", list(range(50)), beams=8)
+    assert [(t.run, t.outcome, t.hit) for t in trajectories if t.outcome != "reached"] == [
+        (38, "collision", "static"), (47, "collision", "static")]
+
+
 def test_expert_follows_goal_changes_under_autoreset():
     env = VecNavEnv("train-1", 2, beams=90, seed=0)
     obs, _ = env.reset()

@@ -13,7 +13,7 @@ limits. Two layers:
    constant (v, w)) out as arcs for ``horizon`` s, drops those that come within a margin of static obstacles or
    of the moving discs' predicted positions (the simulator's ground truth: loops followed ahead), penalises
    time spent in the stretch a disc will sweep (discs ignore the robot), and picks the one ending lowest on the
-   field. When every command is unsafe it takes the one that keeps the widest gap.
+   field. When every command is unsafe it takes the one that stays safe longest, then keeps the widest gap.
 
 Two configurations: the default drives like a careful teleoperator (smooth, close to obstacles; the baseline
 of the results table); ``teaching_expert()`` labels demonstrations for imitation learning (see there).
@@ -193,10 +193,11 @@ class Expert:
         change = np.abs(self.commands[None, :, 0] - self._previous[:, None, 0])
         score = (np.where(hits_goal, -1.0, to_go) + 2.0 * crowding + 4.0 * in_tube
                  + 0.1 * np.abs(self.commands[:, 1]) + 0.2 * change)
-        # a safe command (or one reaching the goal before trouble) wins; else the one keeping the widest gap
+        # a safe command (or one reaching the goal before trouble) wins; else the one that stays safe longest, then
+        # keeps the widest gap (by the widest gap alone it drove at speed into the map, squeezed by a disc)
         safe = (safe_steps == len(self.times)) | (reach_steps < safe_steps)
         widest = np.minimum(static_gap - self.static_margin, moving_gap - self.moving_margin).min(axis=-1)
-        score = np.where(safe, score, 10 * BLOCKED - 1e3 * widest)
+        score = np.where(safe, score, 10 * BLOCKED - 1e4 * safe_steps - 1e3 * np.clip(widest, -1.0, 1.0))
         score = np.where(within_window(self.commands, self._previous, self.max_change), score, np.inf)
         self._previous = self.commands[np.argmin(score, axis=1)]
         return self._previous[:, 0].copy(), self._previous[:, 1].copy()
