@@ -2,18 +2,19 @@
 # Every parameter the node declares is here with its default (goal_x/goal_y, NaN = unset, as comments);
 # `ros2 run iltd3_nav navigator --help` lists them too.
 # Copy this file for your robot and edit the copy; see the README section "Deploying on a real robot".
-navigator:
+/**/navigator:  # the node in any namespace (ros2 launch ... namespace:=robot1)
   ros__parameters:
     # Exported policy (`iltd3 export`). Empty: the shipped model, share/iltd3_nav/models/iltd3.pt (else the
     # source tree's models/iltd3.pt).
     # A missing, corrupt or incompatible file stops the node at start with one error line.
     model_path: ""
 
-    # Topics. Remapping (--ros-args -r /scan:=/my_scan) works as well.
-    scan_topic: /scan            # sensor_msgs/LaserScan, subscribed with sensor-data QoS (best effort)
-    odom_topic: /odom            # nav_msgs/Odometry, best effort (accepts reliable publishers too)
-    goal_topic: /goal_pose       # geometry_msgs/PoseStamped (RViz "2D Goal Pose"); empty frame_id cancels
-    cmd_vel_topic: /cmd_vel      # geometry_msgs/Twist, or TwistStamped when cmd_vel_stamped is true
+    # Topics. Relative names resolve in the node's namespace: /scan ... without one, /robot1/scan ... with
+    # `ros2 launch iltd3_nav navigator.launch.py namespace:=robot1`. Remapping (--ros-args -r scan:=my_scan) works too.
+    scan_topic: scan             # sensor_msgs/LaserScan, subscribed with sensor-data QoS (best effort)
+    odom_topic: odom             # nav_msgs/Odometry, best effort (accepts reliable publishers too)
+    goal_topic: goal_pose        # geometry_msgs/PoseStamped (RViz "2D Goal Pose"); empty frame_id cancels
+    cmd_vel_topic: cmd_vel       # geometry_msgs/Twist, or TwistStamped when cmd_vel_stamped is true
     # Status: /navigator/status (std_msgs/String, JSON {"state", "distance", "detail"}, latched).
     # Cancel: std_msgs/Empty on /navigator/cancel.
 

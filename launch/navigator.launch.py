@@ -1,7 +1,9 @@
-"""``ros2 launch iltd3_nav navigator.launch.py [params_file:=my_robot.yaml] [use_sim_time:=true] [executor:=single]``.
+"""``ros2 launch iltd3_nav navigator.launch.py [params_file:=my_robot.yaml] [use_sim_time:=true] [executor:=single]
+[namespace:=robot1]``.
 
 Starts the navigator with a parameters file (default: the package's config/navigator.yaml). Topic names,
-stamped commands, limits and the model path are parameters in that file; copy it for your robot.
+stamped commands, limits and the model path are parameters in that file; copy it for your robot. A namespace moves
+the node and its (relative) topics under it: /robot1/scan, /robot1/cmd_vel, /robot1/navigator/status ...
 """
 
 from launch import LaunchDescription
@@ -21,10 +23,13 @@ def generate_launch_description() -> LaunchDescription:
                               description="follow /clock (simulators, bag replay)"),
         DeclareLaunchArgument("executor", default_value="events",
                               description="executor spinning the node: events | single (the --executor flag)"),
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="namespace of the node and its relative topics (a multi-robot setup)"),
         Node(
             package="iltd3_nav",
             executable="navigator",
             name="navigator",
+            namespace=LaunchConfiguration("namespace"),
             output="screen",
             emulate_tty=True,
             arguments=["--executor", LaunchConfiguration("executor")],

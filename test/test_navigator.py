@@ -72,7 +72,7 @@ def within_limits(v: float, w: float) -> bool:
 
 def test_params_file_documents_every_parameter_with_its_default():
     text = (REPO / "config" / "navigator.yaml").read_text()
-    params = yaml.safe_load(text)["navigator"]["ros__parameters"]
+    params = yaml.safe_load(text)["/**/navigator"]["ros__parameters"]
     declared = {p.name: p.default for p in PARAMETERS}
     unset = {name for name, default in declared.items() if isinstance(default, float) and math.isnan(default)}
     assert set(params) == set(declared) - unset
@@ -396,6 +396,17 @@ def test_goals_from_topic_frames_refused_and_cancel(launch, ros_env, model):
         rig.close()
     assert "goal refused: frame 'map' is not the odometry frame 'odom'" in out
     assert out.count("goal cancelled") == 2
+
+
+def test_a_namespace_moves_the_topics_and_keeps_the_params_file(launch, ros_env, model, tmp_path):
+    # as `ros2 launch iltd3_nav navigator.launch.py namespace:=robot1` starts it
+    log = tmp_path / "navigator.log"
+    launch([*executable("navigator"), "--ros-args", "-r", "__ns:=/robot1", "--params-file",
+            str(REPO / "config" / "navigator.yaml"), "-p", f"model_path:={model}"], stdout=log.open("w"))
+    assert wait_for(lambda: "deciding per" in log.read_text(), 30.0), log.read_text()
+    text = log.read_text()
+    assert "/robot1/scan + /robot1/odom -> /robot1/cmd_vel (Twist)" in text, text
+    assert "[WARN]" not in text  # the shipped file's section matches the node in a namespace too
 
 
 def test_goal_reached_stops_and_reports(launch, rig, model):

@@ -214,7 +214,7 @@ def test_the_navigator_warns_at_start_about_a_params_file_for_another_node(launc
     log = tmp_path / "navigator.log"
     launch([*executable("navigator"), "--ros-args", "--params-file", str(params)], stdout=log.open("w"))
     assert wait_for(lambda: "[WARN]" in log.read_text(), 30.0), log.read_text()  # after the start line
-    assert "no section for this node (/navigator): its sections /navigatr" in log.read_text()
+    assert "no section for this node (/navigator): its sections /**/navigatr" in log.read_text()
 
 
 @pytest.mark.parametrize(("ros_args", "problem"), [

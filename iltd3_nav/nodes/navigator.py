@@ -5,7 +5,8 @@ A thin adapter: ``iltd3_nav.runtime.NavigationPolicy`` turns scans into velociti
 when the e-stop held its last command, so its rotate recovery counts the robot as standing). This file only
 converts messages.
 
-Topics (names are parameters; remaps work too):
+Topics (names are parameters, relative by default, so a namespace (``ros2 launch ... namespace:=robot1``)
+moves them all under it: /robot1/scan ...; remaps work too):
   in   /scan        sensor_msgs/LaserScan        sensor-data QoS (best effort; reliable publishers connect too)
   in   /odom        nav_msgs/Odometry            best effort (matches reliable and best-effort publishers)
   in   /goal_pose   geometry_msgs/PoseStamped    a goal in the odometry frame; an empty frame_id cancels
@@ -55,10 +56,11 @@ PROBE_STEPS = 3  # start-up calls: prove the model acts over a few control perio
 PARAMETERS = (
     Param("model_path", "", "exported policy file; empty: the shipped share/iltd3_nav/models/iltd3.pt (else the "
                             "source tree's models/iltd3.pt)"),
-    Param("scan_topic", "/scan", "sensor_msgs/LaserScan input (sensor-data QoS)"),
-    Param("odom_topic", "/odom", "nav_msgs/Odometry input"),
-    Param("goal_topic", "/goal_pose", "geometry_msgs/PoseStamped goals (RViz 2D Goal Pose); empty frame_id cancels"),
-    Param("cmd_vel_topic", "/cmd_vel", "velocity command output"),
+    Param("scan_topic", "scan", "sensor_msgs/LaserScan input (sensor-data QoS); relative names resolve in the node's "
+                              "namespace (/scan without one)"),
+    Param("odom_topic", "odom", "nav_msgs/Odometry input"),
+    Param("goal_topic", "goal_pose", "geometry_msgs/PoseStamped goals (RViz 2D Goal Pose); empty frame_id cancels"),
+    Param("cmd_vel_topic", "cmd_vel", "velocity command output"),
     Param("cmd_vel_stamped", False, "publish TwistStamped (Jazzy diff_drive_controller, TurtleBot 3) instead of Twist"),
     Param("cmd_vel_frame_id", "base_link", "header.frame_id of stamped commands and of ~/sectors (the base frame)"),
     Param("odom_frame", "odom", "the frame goals must be in (mapless: the odometry frame; no tf2)"),
@@ -187,8 +189,8 @@ class NavigatorNode(ConfiguredNode):
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.status_pub = self.create_publisher(String, "~/status", latched)
         self.sectors_pub = self.create_publisher(LaserScan, "~/sectors", 10)
-        self.create_subscription(LaserScan, get("scan_topic"), self.on_scan, qos_profile_sensor_data)
-        self.create_subscription(Odometry, get("odom_topic"), self.on_odom, qos_profile_sensor_data)
+        scan_sub = self.create_subscription(LaserScan, get("scan_topic"), self.on_scan, qos_profile_sensor_data)
+        odom_sub = self.create_subscription(Odometry, get("odom_topic"), self.on_odom, qos_profile_sensor_data)
         self.create_subscription(PoseStamped, get("goal_topic"), self.on_goal, 10)
         self.create_subscription(Empty, "~/cancel", self.on_cancel, 10)
         self.create_timer(WATCHDOG_PERIOD, self.on_watchdog)
@@ -207,8 +209,8 @@ class NavigatorNode(ConfiguredNode):
         self.get_logger().info(
             f"model {path} ({self.policy.metadata.get('algorithm', '?')}); limits v in [{limits.v_min:g}, "
             f"{limits.v_max:g}] m/s, |w| <= {limits.w_max:g} rad/s; e-stop {config.stop_distance:g} m ahead, "
-            f"half width {config.stop_half_width:g} m; {get('scan_topic')} + {get('odom_topic')} -> "
-            f"{get('cmd_vel_topic')} ({'TwistStamped' if self.stamped else 'Twist'}); deciding per "
+            f"half width {config.stop_half_width:g} m; {scan_sub.topic_name} + {odom_sub.topic_name} -> "
+            f"{self.cmd_pub.topic_name} ({'TwistStamped' if self.stamped else 'Twist'}); deciding per "
             f"{get('control_mode')}")
         self.publish_status()
 
