@@ -242,14 +242,16 @@ def rig(ros_env):
 
 
 def start_navigator(launch, model: Path, *params: str, params_file: Path | None = None,
-                    prefix: tuple[str, ...] = ()) -> subprocess.Popen:
+                    prefix: tuple[str, ...] = (), remaps: tuple[str, ...] = (), **launch_kwargs) -> subprocess.Popen:
     args = [*prefix, *executable("navigator"), "--ros-args"]
+    for remap in remaps:
+        args += ["-r", remap]
     if params_file is not None:
         args += ["--params-file", str(params_file)]
     args += ["-p", f"model_path:={model}", "-p", f"stale_timeout:={STALE_TIMEOUT}"]
     for param in params:
         args += ["-p", param]
-    return launch(args)
+    return launch(args, **launch_kwargs)
 
 
 def output_of(proc: subprocess.Popen) -> str:
@@ -401,8 +403,8 @@ def test_goals_from_topic_frames_refused_and_cancel(launch, ros_env, model):
 def test_a_namespace_moves_the_topics_and_keeps_the_params_file(launch, ros_env, model, tmp_path):
     # as `ros2 launch iltd3_nav navigator.launch.py namespace:=robot1` starts it
     log = tmp_path / "navigator.log"
-    launch([*executable("navigator"), "--ros-args", "-r", "__ns:=/robot1", "--params-file",
-            str(REPO / "config" / "navigator.yaml"), "-p", f"model_path:={model}"], stdout=log.open("w"))
+    start_navigator(launch, model, params_file=REPO / "config" / "navigator.yaml", remaps=("__ns:=/robot1",),
+                    stdout=log.open("w"))
     assert wait_for(lambda: "deciding per" in log.read_text(), 30.0), log.read_text()
     text = log.read_text()
     assert "/robot1/scan + /robot1/odom -> /robot1/cmd_vel (Twist)" in text, text
