@@ -48,15 +48,16 @@ def probe(ros_node):
 class Watch:
     """What the probe hears: commands (wall time, v, w), navigator states, simulator outcomes."""
 
-    def __init__(self, node) -> None:
+    def __init__(self, node, namespace: str = "") -> None:
         self.commands: list[tuple[float, float, float]] = []
         self.states: list[tuple[float, dict]] = []
         self.outcomes: list[dict] = []
-        node.create_subscription(Twist, "/cmd_vel", lambda m: self.commands.append(
+        node.create_subscription(Twist, f"{namespace}/cmd_vel", lambda m: self.commands.append(
             (time.monotonic(), m.linear.x, m.angular.z)), 50)
-        node.create_subscription(String, "/navigator/status", lambda m: self.states.append(
+        node.create_subscription(String, f"{namespace}/navigator/status", lambda m: self.states.append(
             (time.monotonic(), json.loads(m.data))), LATCHED)
-        node.create_subscription(String, "/sim/outcome", lambda m: self.outcomes.append(json.loads(m.data)), 10)
+        node.create_subscription(String, f"{namespace}/sim/outcome",
+                                 lambda m: self.outcomes.append(json.loads(m.data)), 10)
 
     def state(self) -> str | None:
         return self.states[-1][1]["state"] if self.states else None
@@ -66,15 +67,16 @@ def spin(node):
     return lambda: rclpy.spin_once(node, timeout_sec=0.02)
 
 
-def ros_args(params: dict) -> list[str]:
+def ros_args(params: dict, namespace: str = "") -> list[str]:
     values = {k: str(v).lower() if isinstance(v, bool) else str(v) for k, v in params.items()}
-    return ["--ros-args", *(arg for k, v in values.items() for arg in ("-p", f"{k}:={v}"))]
+    return ["--ros-args", *(arg for k, v in values.items() for arg in ("-p", f"{k}:={v}")),
+            *(("-r", f"__ns:={namespace}") if namespace else ())]
 
 
-def start_loop(launch, model: Path, sim: dict, navigator: dict | None = None):
-    sim_proc = launch([*executable("sim"), *ros_args({"world": "test", "beams": 720, **sim})])
-    nav_proc = launch([*executable("navigator"), *ros_args({"model_path": str(model),
-                                                            "stale_timeout": STALE_TIMEOUT, **(navigator or {})})])
+def start_loop(launch, model: Path, sim: dict, navigator: dict | None = None, namespace: str = ""):
+    sim_proc = launch([*executable("sim"), *ros_args({"world": "test", "beams": 720, **sim}, namespace)])
+    nav_proc = launch([*executable("navigator"), *ros_args({"model_path": str(model), "stale_timeout": STALE_TIMEOUT,
+                                                            **(navigator or {})}, namespace)])
     return sim_proc, nav_proc
 
 
@@ -89,17 +91,22 @@ def logs(*procs) -> str:
     return "\n".join(line for proc in procs for line in proc.communicate(timeout=15)[0].splitlines()[-25:])
 
 
-def test_sim_and_navigator_reach_a_goal_in_the_test_world(launch, probe):
+@pytest.mark.parametrize("namespace", ["", "/robot1"], ids=["no-namespace", "namespace"])
+def test_sim_and_navigator_reach_a_goal_in_the_test_world(launch, probe, namespace):
+    """Also with both in a namespace (``-r __ns:=/robot1``), as a multi-robot setup runs them: every topic moves
+    under it but /clock, which the navigator (use_sim_time) still follows."""
     if not SHIPPED_MODEL.is_file():
         pytest.skip(f"{SHIPPED_MODEL} is not trained and shipped yet (untrained policies do not reach goals)")
     speed_up = 4.0
     sim, nav = start_loop(launch, SHIPPED_MODEL, {"start": REACH["start"], "goal": REACH["goal"],
-                                                  "speed_up": speed_up, "beams": 1800}, {"use_sim_time": True})
-    watch = Watch(probe)
-    reset = probe.create_publisher(String, "/sim/reset", 10)
+                                                  "speed_up": speed_up, "beams": 1800}, {"use_sim_time": True},
+                          namespace)
+    watch = Watch(probe, namespace)
+    reset = probe.create_publisher(String, f"{namespace}/sim/reset", 10)
     # Restart the run once the navigator listens, so the whole episode is driven by the policy.
     assert wait_for(lambda: watch.states and reset.get_subscription_count() >= 1
-                    and probe.count_subscribers("/goal_pose") >= 1, timeout=60.0, spin=spin(probe)), alive(sim, nav)
+                    and probe.count_subscribers(f"{namespace}/goal_pose") >= 1, timeout=60.0, spin=spin(probe)), \
+        alive(sim, nav)
     seen = len(watch.outcomes)
     reset.publish(String(data=json.dumps(REACH)))
     assert wait_for(lambda: len(watch.outcomes) > seen, timeout=90.0 / speed_up + 30.0, spin=spin(probe)), \

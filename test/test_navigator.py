@@ -157,11 +157,13 @@ def test_bad_model_refuses_to_start_with_one_clear_line(launch, model, tmp_path)
         assert str(path) in lines[0] and reason in lines[0] and "Traceback" not in out
 
 
-def test_a_parameter_of_the_wrong_type_refuses_to_start_with_one_line(launch, model):
-    """A string or a bool for a float parameter is refused before anything runs, as one line, status 1 (an
-    integer for a float is fine: test_integers_pass_for_float_parameters)."""
+def test_a_parameter_of_the_wrong_type_or_a_bad_topic_name_refuses_to_start_with_one_line(launch, model):
+    """A string or a bool for a float parameter, or a topic name rcl refuses, is refused before anything runs,
+    as one line, status 1 (an integer for a float is fine: test_integers_pass_for_float_parameters)."""
     cases = {"goal_x:=abc": "parameter goal_x='abc' must be a float",
-             "stale_timeout:=true": "parameter stale_timeout=True must be a float"}
+             "stale_timeout:=true": "parameter stale_timeout=True must be a float",
+             "cmd_vel_topic:=cmd vel": "parameter cmd_vel_topic='cmd vel' is not a topic name: topic name must not "
+                                       "contain characters other than alphanumerics"}
     procs = {param: launch([*executable("navigator"), "--ros-args", "-p", f"model_path:={model}", "-p", param])
              for param in cases}
     for param, reason in cases.items():
@@ -169,7 +171,7 @@ def test_a_parameter_of_the_wrong_type_refuses_to_start_with_one_line(launch, mo
         lines = out.strip().splitlines()
         assert procs[param].returncode == 1, out
         assert len(lines) == 1 and "Traceback" not in out, out
-        assert lines[0].startswith("[FATAL]") and lines[0].endswith(f"[navigator]: cannot start: {reason}"), out
+        assert lines[0].startswith("[FATAL]") and f"[navigator]: cannot start: {reason}" in lines[0], out
 
 
 # --- over real DDS --------------------------------------------------------------------------------------

@@ -196,6 +196,34 @@ def test_unwritable_output_is_a_clear_error(tmp_path, launch) -> None:
     assert "cannot create bag directory" in proc.stdout.read()
 
 
+def test_a_bad_topic_name_refuses_to_start_with_one_line_and_no_bag(tmp_path, launch) -> None:
+    proc = start_recorder(launch, tmp_path / "bag", "-p", "topics:=[scan, 2scan]")
+    out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 1 and len(out.strip().splitlines()) == 1, out
+    assert "cannot start: parameter topics='2scan' is not a topic name: topic name token must not start with a " \
+           "number" in out
+    assert not (tmp_path / "bag").exists()
+
+
+def test_in_a_namespace_the_default_topics_are_the_namespaced_ones(tmp_path, launch, node) -> None:
+    """As ``ros2 run iltd3_nav recorder --ros-args -r __ns:=/robot1`` beside a namespaced robot: /robot1/episode
+    is recorded under that name, the same topic outside the namespace is not."""
+    from std_msgs.msg import String
+
+    bag = tmp_path / "ns"
+    recorder = start_recorder(launch, bag, "-r", "__ns:=/robot1")
+    inside, outside = string_publisher(node, "/robot1/episode"), string_publisher(node, "/episode")
+    texts = published_strings(node, inside, ["start", "end reached"], recorder)
+    outside.publish(String(data="start"))
+    assert wait_for(lambda: mcap_count(bag / "ns_0.mcap") >= 2, 15.0, spin(node))
+    assert outside.get_subscription_count() == 0
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=15) == 0
+    contents = read_mcap(bag / "ns_0.mcap")
+    assert {contents.channels[m.channel_id].topic for m in contents.messages} == {"/robot1/episode"}
+    assert same_payloads([m.data for m in contents.messages], texts)
+
+
 def test_help_lists_the_parameters(ros_env) -> None:
     import subprocess
 

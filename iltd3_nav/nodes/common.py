@@ -109,6 +109,16 @@ def read_parameters(
     return values
 
 
+def resolve_topic(node: Node, parameter: str, name: str) -> str:
+    """The topic ``name`` (the value of ``parameter``) as rcl resolves it: namespace, ``~``, remaps. A name rcl
+    refuses is a ``StartupError`` naming the parameter, where ``create_subscription`` would raise a traceback."""
+    try:
+        return node.resolve_topic_name(name)
+    except RuntimeError as error:  # rclpy's RCLError: "failed to resolve name: <reason>, at <source file>"
+        reason = str(error).removeprefix("failed to resolve name: ").split(", at /")[0]
+        raise StartupError(f"cannot start: parameter {parameter}={name!r} is not a topic name: {reason}") from None
+
+
 def warn_unknown_parameters(node: Node, known: Sequence[str]) -> None:
     """One warning naming every parameter given to this node that it does not have, with the closest name it
     does: rclpy drops them silently, and ``stop_distanse: 0.6`` in a params file must not pass unnoticed."""

@@ -35,7 +35,15 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Empty, String
 
-from iltd3_nav.nodes.common import ConfiguredNode, Param, StartupError, check_cli, read_parameters, run_node
+from iltd3_nav.nodes.common import (
+    ConfiguredNode,
+    Param,
+    StartupError,
+    check_cli,
+    read_parameters,
+    resolve_topic,
+    run_node,
+)
 from iltd3_nav.perception import AboveMaxMeaning, ZeroMeaning, sector_centers, yaw_from_quaternion
 from iltd3_nav.runtime import ModelError, NavigationPolicy
 from iltd3_nav.safety import (
@@ -159,6 +167,8 @@ class NavigatorNode(ConfiguredNode):
     def _setup(self) -> None:
         values = read_parameters(self, PARAMETERS, CHOICES)
         get = values.__getitem__
+        for name in ("scan_topic", "odom_topic", "goal_topic", "cmd_vel_topic"):
+            resolve_topic(self, name, get(name))  # a name rcl refuses: one line now, not a traceback below
         for name in ("lidar_yaw_offset", "lidar_x_offset"):  # refuse at start, not an error on every scan
             if not math.isfinite(get(name)):
                 raise StartupError(f"cannot start: parameter {name}={get(name)!r} must be a finite number")

@@ -28,16 +28,25 @@ from rclpy.clock import Clock, ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from iltd3_nav.bagio import COMPRESSIONS, BagError, BagWriter, TopicInfo, qos_profile
-from iltd3_nav.nodes.common import ConfiguredNode, Param, StartupError, check_cli, read_parameters, run_node
+from iltd3_nav.nodes.common import (
+    ConfiguredNode,
+    Param,
+    StartupError,
+    check_cli,
+    read_parameters,
+    resolve_topic,
+    run_node,
+)
 
 NODE_NAME = "recorder"
-DEFAULT_TOPICS = ["/scan", "/odom", "/cmd_vel", "/goal_pose", "/episode"]
+DEFAULT_TOPICS = ["scan", "odom", "cmd_vel", "goal_pose", "episode"]
 SUBSCRIPTION_DEPTH = 1000
 WRITER = {name: p.default for name, p in inspect.signature(BagWriter).parameters.items()}
 """BagWriter's defaults, which the bag parameters below take."""
 PARAMETERS = [
     Param("output", "", "bag directory; empty: rosbag2_YYYY_MM_DD-HH_MM_SS; an existing one is never overwritten"),
-    Param("topics", DEFAULT_TOPICS, "topics to record"),
+    Param("topics", DEFAULT_TOPICS, "topics to record; relative names resolve in the node's namespace (/scan "
+                                     "without one), and remaps apply"),
     Param("compression", WRITER["compression"], "per MCAP chunk: zstd | none"),
     Param("chunk_size", WRITER["chunk_size"], "bytes per MCAP chunk before it is closed"),
     Param("flush_period", WRITER["flush_period"], "s between forced chunk flushes: the most a SIGKILL can lose"),
@@ -104,7 +113,7 @@ class Recorder(ConfiguredNode):
 
     def _setup(self) -> None:
         get = read_parameters(self, PARAMETERS, CHOICES).__getitem__
-        self.wanted = set(get("topics"))
+        self.wanted = {resolve_topic(self, "topics", name) for name in get("topics")}
         try:
             self.writer = BagWriter(
                 get("output") or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S"), compression=get("compression"),

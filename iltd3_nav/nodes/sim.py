@@ -5,7 +5,8 @@ lidar driver and a base controller publish, and obeys /cmd_vel like a diff-drive
 timeout). It is also the clock: each control step advances simulated time by ``1 / scan_rate`` s and publishes
 /clock, so nodes with ``use_sim_time:=true`` follow it at any ``speed_up``.
 
-Topics (remap with ``--ros-args -r /scan:=/my_scan``):
+Topics (remap with ``--ros-args -r /scan:=/my_scan``; a namespace, ``-r __ns:=/robot1``, moves all but /clock
+under it, /robot1/scan ... /robot1/sim/reset, as it moves a navigator's; /clock is one per ROS graph):
   out  /scan         sensor_msgs/LaserScan        sensor-data QoS (best effort), frame ``laser_frame``
   out  /odom         nav_msgs/Odometry            reliable; pose in ``odom_frame``, twist in ``base_frame``
   out  /clock        rosgraph_msgs/Clock          simulated time
@@ -161,19 +162,19 @@ class SimNode(ConfiguredNode):
         self.goal_sends: list[float] = []  # steady-clock times at which the goal is (re)sent; see tick
 
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.scan_pub = self.create_publisher(LaserScan, "/scan", qos_profile_sensor_data)
-        self.odom_pub = self.create_publisher(Odometry, "/odom", 10)
+        self.scan_pub = self.create_publisher(LaserScan, "scan", qos_profile_sensor_data)
+        self.odom_pub = self.create_publisher(Odometry, "odom", 10)
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", 10)
         # A navigator that subscribes mid-episode (volatile, like most) gets the goal once it matches.
-        self.goal_pub = self.create_publisher(PoseStamped, "/goal_pose", latched,
+        self.goal_pub = self.create_publisher(PoseStamped, "goal_pose", latched,
                                               event_callbacks=PublisherEventCallbacks(matched=self.on_goal_matched))
-        self.episode_pub = self.create_publisher(String, "/sim/episode", latched)
-        self.outcome_pub = self.create_publisher(String, "/sim/outcome", QoSProfile(depth=10))
-        self.obstacles_pub = self.create_publisher(MarkerArray, "/sim/obstacles", 10)
+        self.episode_pub = self.create_publisher(String, "~/episode", latched)
+        self.outcome_pub = self.create_publisher(String, "~/outcome", QoSProfile(depth=10))
+        self.obstacles_pub = self.create_publisher(MarkerArray, "~/obstacles", 10)
         stamped = get("cmd_vel_stamped")
-        self.create_subscription(TwistStamped if stamped else Twist, "/cmd_vel",
+        self.create_subscription(TwistStamped if stamped else Twist, "cmd_vel",
                                  self.on_stamped_cmd if stamped else self.on_cmd, 10)
-        self.create_subscription(String, "/sim/reset", self.on_reset, 10)
+        self.create_subscription(String, "~/reset", self.on_reset, 10)
         self.scan_msg = self._scan_template()
         self.obstacle_msg = self._obstacle_template()
         self.start_episode(*first)
@@ -182,7 +183,9 @@ class SimNode(ConfiguredNode):
         self.create_timer(period, self.tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"world {self.world.name!r} ({self.world.source}), {get('beams')} beams at {get('scan_rate'):g} Hz "
-            f"simulated, speed-up {get('speed_up'):g}; commands on /cmd_vel ({'TwistStamped' if stamped else 'Twist'})")
+            f"simulated, speed-up {get('speed_up'):g}; {self.scan_pub.topic_name} + {self.odom_pub.topic_name} out, "
+            f"commands on {self.resolve_topic_name('cmd_vel')} ({'TwistStamped' if stamped else 'Twist'}), "
+            f"episodes on {self.resolve_topic_name('~/reset')}")
 
     @staticmethod
     def _prepare(p: Param, value: object) -> object:
@@ -367,7 +370,8 @@ class SimNode(ConfiguredNode):
 
 
 SUMMARY = """The built-in 2D simulator as a ROS 2 robot: /scan, /odom, /clock out, /cmd_vel in; episodes from a
-world's fixed runs or given start/goal; outcomes on /sim/outcome; /sim/reset starts another episode."""
+world's fixed runs or given start/goal; outcomes on /sim/outcome; /sim/reset starts another episode. A namespace
+(--ros-args -r __ns:=/robot1) moves every topic but /clock under it."""
 
 
 def main(argv: list[str] | None = None) -> int:
