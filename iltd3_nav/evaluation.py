@@ -182,17 +182,23 @@ class RuleController:
         return self.rule(np.asarray(self.inner.act(obs, env), dtype=np.float32), obs, env.elapsed)[0]
 
 
-def teaching_dwa_with_rule() -> RuleController:
-    """What an ``iltd3 train --teacher dwa --recovery`` clone imitates: the teacher's labels, the policy's rule."""
-    return RuleController(teaching_dwa(recovery=False), "dwa-teacher-rule")
+def teaching_dwa_with_rule(sees_discs: bool = True) -> RuleController:
+    """What an ``iltd3 train --teacher dwa --recovery`` clone imitates: the teacher's labels, the policy's rule;
+    ``sees_discs=False``: the same teacher told nothing of the discs, so it sees what the clone sees."""
+    return RuleController(teaching_dwa(recovery=False, sees_discs=sees_discs),
+                          "dwa-teacher-rule" if sees_discs else "dwa-teacher-blind-rule")
 
 
 BASELINES = {"dwa": DWAController, "expert": ExpertController, "teacher": teaching_expert,
              "dwa-teacher": teaching_dwa, "dwa-teacher-bare": partial(teaching_dwa, recovery=False),
-             "dwa-teacher-rule": teaching_dwa_with_rule}
+             "dwa-teacher-rule": teaching_dwa_with_rule,
+             "dwa-teacher-blind": partial(teaching_dwa, sees_discs=False),
+             "dwa-teacher-blind-bare": partial(teaching_dwa, recovery=False, sees_discs=False),
+             "dwa-teacher-blind-rule": partial(teaching_dwa_with_rule, sees_discs=False)}
 """Built-in controllers by name: classical DWA, the privileged expert, it configured to teach (the planner
 teacher), DWA told where the discs will be (the DWA teacher, ``iltd3 train --teacher dwa``), that teacher without
-its rotate recovery (what it labels with ``--recovery``), and with the policy's rule in its place."""
+its rotate recovery (what it labels with ``--recovery``), with the policy's rule in its place, and the same three
+told nothing of the discs (``--teacher dwa-blind``: labels a clone can explain from its own inputs)."""
 
 
 def make_controller(baseline: str | None = None, model: str | Path | None = None, safety: bool = False,

@@ -37,7 +37,10 @@ LABELS = {"il": "IL", "ddpg": "DDPG", "td3": "TD3", "td3-lstm": "TD3-LSTM", "il-
           "teacher": "Planner teacher (privileged, labels IL by default)",
           "dwa-teacher": "DWA teacher (foresees the discs, labels IL with --teacher dwa)",
           "dwa-teacher-bare": "DWA teacher without its recovery (labels IL with --teacher dwa --recovery)",
-          "dwa-teacher-rule": "DWA teacher without its recovery, plus the policy's rule"}
+          "dwa-teacher-rule": "DWA teacher without its recovery, plus the policy's rule",
+          "dwa-teacher-blind": "DWA teacher told nothing of the discs (labels IL with --teacher dwa-blind)",
+          "dwa-teacher-blind-bare": "DWA teacher told nothing of the discs, without its recovery",
+          "dwa-teacher-blind-rule": "DWA teacher without its recovery or the discs' future, plus the policy's rule"}
 TABLE_BASELINES = ("dwa", "expert", "teacher", "dwa-teacher")
 """The baselines Table 2 shows by default (``--baselines`` picks among all of ``evaluation.BASELINES``)."""
 METRICS = ("success_rate", "avg_time_s", "avg_reward", "collisions", "timeouts")

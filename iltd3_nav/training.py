@@ -93,11 +93,12 @@ def make_env(world: str, run: RunConfig, seed: int | list[int]):
                      randomization=training_randomization() if run.randomize else None)
 
 
-TEACHERS = {"planner": ("teacher", "teacher"), "dwa": ("dwa-teacher", "dwa-teacher-bare")}
+TEACHERS = {"planner": ("teacher", "teacher"), "dwa": ("dwa-teacher", "dwa-teacher-bare"),
+            "dwa-blind": ("dwa-teacher-blind", "dwa-teacher-blind-bare")}
 """``--teacher`` choices and the evaluation baselines each one is, with its own recovery and without (for a policy
 that carries one): the privileged planner configured to teach (``iltd3_nav.sim.expert.teaching_expert`` says why
-not the default expert; it has no recovery), or DWA told where the discs will be (``iltd3_nav.sim.dwa.teaching_dwa``
-says why)."""
+not the default expert; it has no recovery), DWA told where the discs will be (``iltd3_nav.sim.dwa.teaching_dwa``
+says why), or that DWA told nothing of the discs, whose labels depend only on what the clone sees."""
 
 
 def make_teacher(name: str, own_recovery: bool = True):
@@ -479,8 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="il / il-td3: DAgger rounds after the expert's (clone drives, expert labels; 0: plain BC)")
     parser.add_argument("--teacher", choices=TEACHERS, default=run.teacher,
                         help="il / il-td3: who labels the demonstrations and DAgger rounds: planner (privileged "
-                             "map and discs; turns by a global cost field) or dwa (DWA on the scan, told where "
-                             "the discs will be)")
+                             "map and discs; turns by a global cost field), dwa (DWA on the scan, told where "
+                             "the discs will be) or dwa-blind (that DWA told nothing of the discs: it labels from "
+                             "what the clone sees)")
     parser.add_argument("--recovery", action="store_true",
                         help="the policy carries a rotate-in-place recovery (iltd3_nav/recovery.py) in training "
                              "and in the exported file; the teacher labels without its own, and the pairs the "

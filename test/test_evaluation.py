@@ -8,6 +8,7 @@ import yaml
 
 from iltd3_nav import evaluation
 from iltd3_nav.evaluation import EvalResult, PolicyController, SupervisedController, evaluate, make_controller
+from iltd3_nav.reproduce import LABELS
 from iltd3_nav.sim.world import world_from_dict
 
 ROOM = {"name": "room", "bounds": [0, 0, 6, 6], "time_limit": 25.0,
@@ -134,6 +135,8 @@ def test_the_rule_controller_turns_a_standing_controller_in_place():
     assert np.ptp(trajectory.poses[:, :2], axis=0).max() < 1e-9
     assert make_controller("dwa-teacher-rule").name == "dwa-teacher-rule"
     assert make_controller("dwa-teacher-bare").dwa_kwargs["recovery"] is False
+    blind = make_controller("dwa-teacher-blind-rule")
+    assert blind.name == "dwa-teacher-blind-rule" and blind.inner.hide_discs
 
 
 class FullAheadStep:
@@ -329,6 +332,7 @@ def test_every_batch_draws_its_own_randomness_and_starts_the_runs_asked_for():
 def test_each_baseline_name_builds_the_controller_it_names():
     controllers = {name: make_controller(name) for name in evaluation.BASELINES}
     assert {name: c.name for name, c in controllers.items()} == {name: name for name in evaluation.BASELINES}
+    assert set(evaluation.BASELINES) <= set(LABELS)  # `iltd3 reproduce --baselines` takes any of them
     assert type(controllers["expert"]).__name__ == "ExpertController" and controllers["expert"].expert_kwargs == {}
     assert not controllers["dwa"].foresight and controllers["dwa"].dwa_kwargs == {}
     assert controllers["dwa-teacher"].foresight and controllers["dwa-teacher"].dwa_kwargs["recovery"] is True

@@ -101,6 +101,8 @@ def test_the_dwa_teacher_foresees_a_crossing_disc_that_hits_plain_dwa():
     assert (plain.outcome, plain.hit) == ("collision", "moving")  # scan points are static to it
     taught = run_episodes(teaching_dwa(), CROSSING, [0], beams=360)[0]
     assert taught.outcome == "reached" and taught.min_clearance > 0.1
+    blind = run_episodes(teaching_dwa(sees_discs=False), CROSSING, [0], beams=360)[0]
+    assert (blind.outcome, blind.hit) == ("collision", "moving")  # the foresight, not the tuning, clears the disc
     static = run_episodes(teaching_dwa(), ROOM, [0], beams=360)[0]
     assert static.outcome == "reached" and static.min_clearance > 0.15  # its 0.2 m margin, not DWA's 0.1 m
 

@@ -134,11 +134,13 @@ class DWA:
 class DWAController:
     """DWA as an evaluation Controller: raw scans (through perception) and odometry in, normalised actions out.
 
-    ``foresight=True`` also hands it the discs' predicted positions (the env's ground truth, as the expert gets)."""
+    ``foresight=True`` also hands it the discs' predicted positions (the env's ground truth, as the expert gets);
+    ``hide_discs=True`` then hands it none, as in a world without discs: foresight's rules, told nothing."""
 
     def __init__(self, name: str = "dwa", bins: int = 120, view_range: float = 3.0, foresight: bool = False,
-                 **dwa_kwargs) -> None:
+                 hide_discs: bool = False, **dwa_kwargs) -> None:
         self.name, self.bins, self.view_range, self.foresight = name, bins, view_range, foresight
+        self.hide_discs = hide_discs
         self.dwa_kwargs = dwa_kwargs
         self.dwa: DWA | None = None
 
@@ -159,14 +161,16 @@ class DWAController:
         bearing = sector_centers(self.bins)
         points = np.stack([ranges * np.cos(bearing), ranges * np.sin(bearing)], axis=-1)
         goal = to_robot_frame(env.goal, env.odom_pose)  # as a robot knows its goal: through odometry
-        discs = None
+        discs, radii = None, env.obstacle_radii
         if self.foresight:  # relative to where the robot truly is, the frame its scan is taken in
             discs = to_robot_frame(env.predict_obstacles(self.dwa.times), env.pose)
-        v, w = self.dwa.command(points, goal, env.radius, discs, env.obstacle_radii)
+            if self.hide_discs:
+                discs, radii = discs[:, :, :0], radii[:0]
+        v, w = self.dwa.command(points, goal, env.radius, discs, radii)
         return env.robot.limits.to_normalized(v, w)
 
 
-def teaching_dwa(recovery: bool = True) -> DWAController:
+def teaching_dwa(recovery: bool = True, sees_discs: bool = True) -> DWAController:
     """DWA with foresight, configured to label imitation data (``iltd3 train --teacher dwa``).
 
     Why beside the planner teacher (``iltd3_nav.sim.expert.teaching_expert``): that one turns by its global
@@ -176,6 +180,9 @@ def teaching_dwa(recovery: bool = True) -> DWAController:
     command each step (``window=False``) and keeps a wider margin (0.2 m, clearance weighted 1.0) than the
     baseline, so a clone's small error is not a collision. ``recovery=False`` (``iltd3 train --recovery``):
     without its rotate recovery, whose timer a clone cannot see; the policy then carries one of its own.
+    ``sees_discs=False``: the same rules told nothing of the discs, so it knows no more than its clone sees (a
+    diagnostic: what imitation could reach without inferring the discs' motion).
     """
-    return DWAController(name="dwa-teacher" if recovery else "dwa-teacher-bare", foresight=True, window=False,
-                         margin=0.2, clearance=1.0, recovery=recovery)
+    name = "dwa-teacher" + ("" if sees_discs else "-blind") + ("" if recovery else "-bare")
+    return DWAController(name=name, foresight=True, hide_discs=not sees_discs, window=False, margin=0.2,
+                         clearance=1.0, recovery=recovery)
