@@ -185,8 +185,8 @@ class RuleController:
 def teaching_dwa_with_rule(sees_discs: bool = True) -> RuleController:
     """What an ``iltd3 train --teacher dwa --recovery`` clone imitates: the teacher's labels, the policy's rule;
     ``sees_discs=False``: the same teacher told nothing of the discs, so it sees what the clone sees."""
-    return RuleController(teaching_dwa(recovery=False, sees_discs=sees_discs),
-                          "dwa-teacher-rule" if sees_discs else "dwa-teacher-blind-rule")
+    labeller = teaching_dwa(recovery=False, sees_discs=sees_discs)
+    return RuleController(labeller, labeller.name.removesuffix("-bare") + "-rule")
 
 
 BASELINES = {"dwa": DWAController, "expert": ExpertController, "teacher": teaching_expert,

@@ -136,7 +136,7 @@ def test_the_rule_controller_turns_a_standing_controller_in_place():
     assert make_controller("dwa-teacher-rule").name == "dwa-teacher-rule"
     assert make_controller("dwa-teacher-bare").dwa_kwargs["recovery"] is False
     blind = make_controller("dwa-teacher-blind-rule")
-    assert blind.name == "dwa-teacher-blind-rule" and blind.inner.hide_discs
+    assert blind.name == "dwa-teacher-blind-rule" and not blind.inner.sees_discs
 
 
 class FullAheadStep:

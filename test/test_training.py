@@ -115,7 +115,7 @@ def test_other_algorithms_train_and_export(tmp_path, algorithm):
 def test_the_teacher_flag_picks_who_labels_the_demonstrations(tmp_path, monkeypatch):
     assert make_teacher("planner").name == "teacher" and make_teacher("dwa").name == "dwa-teacher"
     blind = make_teacher("dwa-blind", own_recovery=False)
-    assert blind.name == "dwa-teacher-blind-bare" and blind.hide_discs and not blind.dwa_kwargs["recovery"]
+    assert blind.name == "dwa-teacher-blind-bare" and not blind.sees_discs and not blind.dwa_kwargs["recovery"]
     with pytest.raises(ValueError, match="unknown teacher 'human'"):
         make_teacher("human")
     labellers = []

@@ -172,9 +172,9 @@ class SimNode(ConfiguredNode):
         self.outcome_pub = self.create_publisher(String, "~/outcome", QoSProfile(depth=10))
         self.obstacles_pub = self.create_publisher(MarkerArray, "~/obstacles", 10)
         stamped = get("cmd_vel_stamped")
-        self.create_subscription(TwistStamped if stamped else Twist, "cmd_vel",
-                                 self.on_stamped_cmd if stamped else self.on_cmd, 10)
-        self.create_subscription(String, "~/reset", self.on_reset, 10)
+        cmd_sub = self.create_subscription(TwistStamped if stamped else Twist, "cmd_vel",
+                                           self.on_stamped_cmd if stamped else self.on_cmd, 10)
+        reset_sub = self.create_subscription(String, "~/reset", self.on_reset, 10)
         self.scan_msg = self._scan_template()
         self.obstacle_msg = self._obstacle_template()
         self.start_episode(*first)
@@ -184,8 +184,8 @@ class SimNode(ConfiguredNode):
         self.get_logger().info(
             f"world {self.world.name!r} ({self.world.source}), {get('beams')} beams at {get('scan_rate'):g} Hz "
             f"simulated, speed-up {get('speed_up'):g}; {self.scan_pub.topic_name} + {self.odom_pub.topic_name} out, "
-            f"commands on {self.resolve_topic_name('cmd_vel')} ({'TwistStamped' if stamped else 'Twist'}), "
-            f"episodes on {self.resolve_topic_name('~/reset')}")
+            f"commands on {cmd_sub.topic_name} ({'TwistStamped' if stamped else 'Twist'}), "
+            f"episodes on {reset_sub.topic_name}")
 
     @staticmethod
     def _prepare(p: Param, value: object) -> object:

@@ -135,12 +135,12 @@ class DWAController:
     """DWA as an evaluation Controller: raw scans (through perception) and odometry in, normalised actions out.
 
     ``foresight=True`` also hands it the discs' predicted positions (the env's ground truth, as the expert gets);
-    ``hide_discs=True`` then hands it none, as in a world without discs: foresight's rules, told nothing."""
+    ``sees_discs=False`` then hands it none, as in a world without discs: foresight's rules, told nothing."""
 
     def __init__(self, name: str = "dwa", bins: int = 120, view_range: float = 3.0, foresight: bool = False,
-                 hide_discs: bool = False, **dwa_kwargs) -> None:
+                 sees_discs: bool = True, **dwa_kwargs) -> None:
         self.name, self.bins, self.view_range, self.foresight = name, bins, view_range, foresight
-        self.hide_discs = hide_discs
+        self.sees_discs = sees_discs
         self.dwa_kwargs = dwa_kwargs
         self.dwa: DWA | None = None
 
@@ -164,7 +164,7 @@ class DWAController:
         discs, radii = None, env.obstacle_radii
         if self.foresight:  # relative to where the robot truly is, the frame its scan is taken in
             discs = to_robot_frame(env.predict_obstacles(self.dwa.times), env.pose)
-            if self.hide_discs:
+            if not self.sees_discs:
                 discs, radii = discs[:, :, :0], radii[:0]
         v, w = self.dwa.command(points, goal, env.radius, discs, radii)
         return env.robot.limits.to_normalized(v, w)
@@ -184,5 +184,5 @@ def teaching_dwa(recovery: bool = True, sees_discs: bool = True) -> DWAControlle
     diagnostic: what imitation could reach without inferring the discs' motion).
     """
     name = "dwa-teacher" + ("" if sees_discs else "-blind") + ("" if recovery else "-bare")
-    return DWAController(name=name, foresight=True, hide_discs=not sees_discs, window=False, margin=0.2,
-                         clearance=1.0, recovery=recovery)
+    return DWAController(name=name, foresight=True, sees_discs=sees_discs, window=False, margin=0.2, clearance=1.0,
+                         recovery=recovery)
